@@ -1,0 +1,220 @@
+"""Typed, validated configuration: the gripper model and the planner's tuning.
+
+Both are frozen dataclasses checked in ``__post_init__``; an invalid field raises
+:class:`~planner_core.errors.InvalidConfigError` naming the field, the value and the rule.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Literal, get_args
+
+from planner_core.errors import InvalidConfigError
+
+SegmentationMethod = Literal["background", "local", "otsu"]
+ClippedPartPolicy = Literal["error", "skip"]
+
+
+def _require(owner: str, name: str, value: object, ok: bool, requirement: str) -> None:
+    """Raise :class:`InvalidConfigError` unless ``ok``."""
+    if not ok:
+        raise InvalidConfigError(owner, name, value, requirement)
+
+
+def _is_real(value: object) -> bool:
+    """True for int/float values that are not bool."""
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _finite(owner: str, name: str, value: object, *, positive: bool = False) -> None:
+    """Check a float field is a finite real number (and > 0 if ``positive``)."""
+    _require(owner, name, value, _is_real(value), "must be a real number")
+    assert isinstance(value, int | float)
+    _require(owner, name, value, math.isfinite(value), "must be finite")
+    if positive:
+        _require(owner, name, value, value > 0, "must be > 0")
+    else:
+        _require(owner, name, value, value >= 0, "must be >= 0")
+
+
+def _integer(owner: str, name: str, value: object, lo: int, hi: int) -> None:
+    """Check an int field lies in [lo, hi]."""
+    _require(
+        owner, name, value, isinstance(value, int) and not isinstance(value, bool), "must be an int"
+    )
+    assert isinstance(value, int)
+    _require(owner, name, value, lo <= value <= hi, f"must be in [{lo}, {hi}]")
+
+
+class _FromDict:
+    """Mixin: build from a plain mapping of field names, refusing unknown keys."""
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Any:
+        """Build an instance from ``data``; unknown keys raise :class:`InvalidConfigError`."""
+        names = {f.name for f in fields(cls)}  # type: ignore[arg-type]
+        for key in data:
+            _require(
+                cls.__name__,
+                str(key),
+                data[key],
+                key in names,
+                f"unknown field; valid: {', '.join(sorted(names))}",
+            )
+        return cls(**data)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able dict of the fields."""
+        return asdict(self)  # type: ignore[call-overload, no-any-return]
+
+
+@dataclass(frozen=True)
+class Gripper(_FromDict):
+    """Parallel-jaw gripper model, in image pixels.
+
+    Geometry (image frame, x = column, y = row): a grasp closes along the axis from contact ``p1``
+    to contact ``p2``. Each finger is a rectangle ``finger_width_px`` across the grasp axis by
+    ``finger_thickness_px`` along it. Its inner face (the jaw face) is centred on its contact and
+    perpendicular to the axis, and the rectangle lies outside the jaw gap: finger 1 spans
+    ``p1 - u*axis`` and finger 2 spans ``p2 + u*axis`` for ``u`` in ``[0, finger_thickness_px]``.
+
+    Parameters
+    ----------
+    max_opening_px : float
+        Largest jaw gap; contact pairs farther apart are rejected (reason ``"width"``). Default 220.
+    finger_width_px : float
+        Finger extent across the grasp axis. Default 24.
+    finger_thickness_px : float
+        Finger extent along the grasp axis, outward from the contact. Default 10.
+    """
+
+    max_opening_px: float = 220.0
+    finger_width_px: float = 24.0
+    finger_thickness_px: float = 10.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            _finite("Gripper", f.name, getattr(self, f.name), positive=True)
+
+
+@dataclass(frozen=True)
+class PlannerConfig(_FromDict):
+    """Planner tuning. The defaults work for parts from ~40 px to ~400 px across.
+
+    Cost (paper eq. 1): ``cost = a*curvature + b*parallelism + c*com_distance``, with curvature
+    and parallelism in radians and com_distance in part radii, so the same weights serve parts of
+    any size. The defaults make 1.0 a marginally stable grasp: curvature 0.5 rad alone, or a
+    0.25 rad (14 deg) normal mismatch alone, or an axis one part radius off the centre of area
+    alone. A grasp is acceptable when ``cost <= accept_cost``.
+
+    Parameters
+    ----------
+    a_curvature : float
+        Weight of the curvature feature (1/rad). Default 2.0.
+    b_parallelism : float
+        Weight of the parallelism feature (1/rad). Default 4.0.
+    c_com_distance : float
+        Weight of the centre-of-area distance (1/part radius). Default 1.0.
+    accept_cost : float
+        Largest acceptable cost (paper: 0.7). Default 0.7.
+    max_level : int
+        Deepest quadtree level examined, 1..10 (level L has up to 4**L windows). Default 5.
+    early_stop : bool
+        Return at the first level with an acceptable grasp (the paper's behaviour). With False
+        every level up to ``max_level`` is scored and the cheapest grasp over all wins.
+        Default True.
+    segmentation : {"background", "local", "otsu"}
+        Thresholding: ``"background"`` fits a smooth illumination surface to the background
+        (robust to uneven light) and applies Otsu to the corrected image; ``"local"`` is an
+        adaptive mean threshold over ``local_block_px``; ``"otsu"`` is one global Otsu
+        threshold. Polarity (bright or dark parts) is decided from the image border. Default
+        ``"background"``.
+    smoothing_sigma_px : float
+        Gaussian blur before thresholding (noise suppression); 0 disables. Default 1.0.
+    normal_sigma_px : float
+        Gaussian blur of the part mask from which the boundary orientation is taken. Default 2.0.
+    min_contrast : float
+        Smallest difference (grey levels) between the mean part and mean background levels for
+        anything to count as a part; below it the image is taken as empty. Default 15.
+    local_block_px : int
+        Neighbourhood side for ``segmentation="local"`` (odd, >= 3). Default 101.
+    background_degree : int
+        Polynomial degree of the illumination surface for ``"background"`` (0..4). Default 2.
+    min_part_area_px : int
+        Connected components smaller than this are noise, not parts. Default 150.
+    collision_tolerance_px : int
+        Part pixels a finger rectangle may cover before it is a collision (the paper's "small
+        number", absorbing quantisation at the contact). Default 3.
+    curvature_window_px : int
+        Smallest side of the window whose orientation spread is the curvature feature; the
+        window is otherwise the quadtree window size of the level, centred on the contact.
+        Default 7.
+    on_clipped_part : {"error", "skip"}
+        A part touching the image edge raises :class:`~planner_core.PartClippedError`
+        (``"error"``) or is left out of the result (``"skip"``). Default ``"error"``.
+    """
+
+    a_curvature: float = 2.0
+    b_parallelism: float = 4.0
+    c_com_distance: float = 1.0
+    accept_cost: float = 0.7
+    max_level: int = 5
+    early_stop: bool = True
+    segmentation: SegmentationMethod = "background"
+    smoothing_sigma_px: float = 1.0
+    normal_sigma_px: float = 2.0
+    min_contrast: float = 15.0
+    local_block_px: int = 101
+    background_degree: int = 2
+    min_part_area_px: int = 150
+    collision_tolerance_px: int = 3
+    curvature_window_px: int = 7
+    on_clipped_part: ClippedPartPolicy = "error"
+
+    def __post_init__(self) -> None:
+        owner = "PlannerConfig"
+        for name in (
+            "a_curvature",
+            "b_parallelism",
+            "c_com_distance",
+            "smoothing_sigma_px",
+            "min_contrast",
+        ):
+            _finite(owner, name, getattr(self, name))
+        _finite(owner, "accept_cost", self.accept_cost, positive=True)
+        _finite(owner, "normal_sigma_px", self.normal_sigma_px, positive=True)
+        _integer(owner, "max_level", self.max_level, 1, 10)
+        _require(
+            owner,
+            "early_stop",
+            self.early_stop,
+            isinstance(self.early_stop, bool),
+            "must be a bool",
+        )
+        _require(
+            owner,
+            "segmentation",
+            self.segmentation,
+            self.segmentation in get_args(SegmentationMethod),
+            f"must be one of {get_args(SegmentationMethod)}",
+        )
+        _integer(owner, "local_block_px", self.local_block_px, 3, 4095)
+        _require(
+            owner,
+            "local_block_px",
+            self.local_block_px,
+            self.local_block_px % 2 == 1,
+            "must be odd",
+        )
+        _integer(owner, "background_degree", self.background_degree, 0, 4)
+        _integer(owner, "min_part_area_px", self.min_part_area_px, 1, 2**31 - 1)
+        _integer(owner, "collision_tolerance_px", self.collision_tolerance_px, 0, 2**31 - 1)
+        _integer(owner, "curvature_window_px", self.curvature_window_px, 3, 4095)
+        _require(
+            owner,
+            "on_clipped_part",
+            self.on_clipped_part,
+            self.on_clipped_part in get_args(ClippedPartPolicy),
+            f"must be one of {get_args(ClippedPartPolicy)}",
+        )

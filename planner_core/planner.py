@@ -1,0 +1,363 @@
+"""``plan_grasp``: segmentation, encoding, quadtree levels, scoring and early stopping."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planner_core.collision import finger_hits
+from planner_core.config import Gripper, PlannerConfig
+from planner_core.encoding import BACKGROUND, INTERIOR, code_to_theta, encode_boundary
+from planner_core.errors import InvalidConfigError
+from planner_core.features import OrientationTables, axial_difference, axis_offset, cost
+from planner_core.image import as_grey
+from planner_core.opposite import first_exit, inside_distance, inward_sign
+from planner_core.quadtree import Root, Windows, expand
+from planner_core.result import (
+    Grasp,
+    GraspFeatures,
+    LevelStats,
+    Part,
+    PlanResult,
+    Status,
+    Timing,
+)
+from planner_core.sampling import Samples, midline_samples
+from planner_core.segmentation import PartRegion, segment
+from planner_core.trace import (
+    CandidateBatch,
+    ChoiceEvent,
+    LevelEvent,
+    PartEvent,
+    Reason,
+    TraceObserver,
+    emit,
+)
+
+FloatArray = NDArray[np.float64]
+
+# Margin of background around each part's crop: the mask blur and the 8-neighbour boundary
+# need a couple of pixels outside the part.
+_CROP_PAD_PX = 4
+# Opposite points closer than this along the ray mean a sliver thinner than a pixel.
+_MIN_THICKNESS_PX = 1.0
+
+
+@dataclass(frozen=True)
+class _PartContext:
+    """Everything one part's levels look up, built once per part."""
+
+    region: PartRegion
+    encoded: NDArray[np.uint8]
+    dist: NDArray[np.float32]
+    tables: OrientationTables
+    origin: tuple[int, int]
+    root: Root
+    centroid: tuple[float, float]  # crop coordinates
+    radius_px: float
+    max_t_px: float
+
+
+@dataclass(frozen=True)
+class _Scored:
+    """Scored candidates of one level, crop coordinates; NaN where not computed."""
+
+    p1: FloatArray  # (N, 2)
+    p2: FloatArray  # (N, 2)
+    nx: FloatArray
+    ny: FloatArray
+    width: FloatArray
+    curvature: FloatArray
+    parallelism: FloatArray
+    com_distance: FloatArray
+    cost: FloatArray
+    reason: NDArray[np.uint8]
+
+
+def _score(
+    ctx: _PartContext,
+    samples: Samples,
+    windows: Windows,
+    obstacles: NDArray[np.uint8],
+    gripper: Gripper,
+    config: PlannerConfig,
+) -> _Scored:
+    """Opposite points, features, cost, opening and collision checks for one level's samples."""
+    n = len(samples)
+    cx = samples.x.astype(np.float64)
+    cy = samples.y.astype(np.float64)
+    theta1 = code_to_theta(ctx.encoded[samples.y, samples.x])
+    sign = inward_sign(ctx.encoded, cx, cy, np.cos(theta1), np.sin(theta1)).astype(np.float64)
+    nx, ny = sign * np.cos(theta1), sign * np.sin(theta1)
+
+    t_exit = np.full(n, np.nan)
+    clear = sign != 0
+    t_exit[clear] = first_exit(
+        ctx.dist, cx[clear], cy[clear], nx[clear], ny[clear], max_t_px=ctx.max_t_px
+    )
+    # The last inside sample is 0.5 px before the exit; its pixel is a boundary pixel (it is an
+    # 8-neighbour of the outside pixel), whose code is the opposite normal.
+    t_in = t_exit - 0.5
+    found = np.isfinite(t_exit) & (t_exit > _MIN_THICKNESS_PX)
+    qx = np.where(found, np.rint(cx + np.nan_to_num(t_in) * nx), 0).astype(np.int64)
+    qy = np.where(found, np.rint(cy + np.nan_to_num(t_in) * ny), 0).astype(np.int64)
+    code2 = ctx.encoded[qy, qx]
+    found &= (code2 != BACKGROUND) & (code2 != INTERIOR)
+    theta2 = np.where(found, code_to_theta(code2), np.nan)
+
+    # Contacts sit on the edge: half a pixel out from the boundary pixel, and midway between the
+    # last inside and the first outside sample on the far side.
+    p1 = np.stack([cx - 0.5 * nx, cy - 0.5 * ny], axis=1)
+    t2 = np.where(found, t_exit - 0.25, np.nan)
+    p2 = np.stack([cx + t2 * nx, cy + t2 * ny], axis=1)
+    width = t2 + 0.5
+
+    half = max(round(windows.size_px), config.curvature_window_px) // 2
+    spread1 = ctx.tables.spread(samples.x, samples.y, half)
+    spread2 = ctx.tables.spread(qx, qy, half)
+    curvature = np.where(found, 0.5 * (spread1 + spread2), np.nan)
+    parallelism = axial_difference(theta1, theta2)
+    com = axis_offset(p1[:, 0], p1[:, 1], nx, ny, ctx.centroid) / ctx.radius_px
+    com = np.where(found, com, np.nan)
+    total = cost(curvature, parallelism, com, config)
+
+    reason = np.full(n, Reason.ACCEPTED, np.uint8)
+    reason[~found] = Reason.NO_OPPOSITE
+    wide = found & (width > gripper.max_opening_px)
+    reason[wide] = Reason.WIDTH
+    costly = found & ~wide & (total > config.accept_cost)
+    reason[costly] = Reason.COST
+    check = np.flatnonzero(reason == Reason.ACCEPTED)
+    if check.size:
+        ox, oy = ctx.origin
+        hits1 = finger_hits(
+            obstacles, p1[check, 0] + ox, p1[check, 1] + oy, -nx[check], -ny[check], gripper
+        )
+        hits2 = finger_hits(
+            obstacles, p2[check, 0] + ox, p2[check, 1] + oy, nx[check], ny[check], gripper
+        )
+        tol = config.collision_tolerance_px
+        reason[check[(hits1 > tol) | (hits2 > tol)]] = Reason.COLLISION
+    return _Scored(p1, p2, nx, ny, width, curvature, parallelism, com, total, reason)
+
+
+def _context(region: PartRegion, config: PlannerConfig) -> _PartContext:
+    """Crop, encode and tabulate one part."""
+    mask, origin = region.mask(_CROP_PAD_PX)
+    encoded = encode_boundary(mask, normal_sigma_px=config.normal_sigma_px)
+    x, y, w, h = region.bbox
+    ox, oy = origin
+    return _PartContext(
+        region=region,
+        encoded=encoded,
+        dist=inside_distance(mask),
+        tables=OrientationTables.of(encoded),
+        origin=origin,
+        root=Root.around((x - ox, y - oy, w, h)),
+        centroid=(region.centroid_xy[0] - ox, region.centroid_xy[1] - oy),
+        radius_px=math.sqrt(region.area_px / math.pi),
+        max_t_px=math.hypot(w, h) + 2.0,
+    )
+
+
+def _grasp(ctx: _PartContext, s: _Scored, i: int, level: int) -> Grasp:
+    """The grasp of candidate ``i``, in image coordinates."""
+    ox, oy = ctx.origin
+    p1 = (float(s.p1[i, 0] + ox), float(s.p1[i, 1] + oy))
+    p2 = (float(s.p2[i, 0] + ox), float(s.p2[i, 1] + oy))
+    return Grasp(
+        p1=p1,
+        p2=p2,
+        center=((p1[0] + p2[0]) / 2.0, (p1[1] + p2[1]) / 2.0),
+        angle_rad=float(math.atan2(s.ny[i], s.nx[i]) % math.pi),
+        width_px=float(s.width[i]),
+        cost=float(s.cost[i]),
+        features=GraspFeatures(
+            float(s.curvature[i]), float(s.parallelism[i]), float(s.com_distance[i])
+        ),
+        level=level,
+        part_index=ctx.region.index,
+    )
+
+
+def _window_boxes(ctx: _PartContext, windows: Windows) -> FloatArray:
+    """(K, 4) pixel-edge boxes of the windows in image coordinates."""
+    ox, oy = ctx.origin
+    return np.stack(
+        [
+            windows.x0 + ox - 0.5,
+            windows.y0 + oy - 0.5,
+            windows.x1 + ox - 0.5,
+            windows.y1 + oy - 0.5,
+        ],
+        axis=1,
+    ).astype(np.float64)
+
+
+def _plan_part(
+    region: PartRegion,
+    obstacles: NDArray[np.uint8],
+    gripper: Gripper,
+    config: PlannerConfig,
+    trace: TraceObserver | None,
+) -> Part:
+    """Quadtree levels over one part until a level has an acceptable grasp (or max_level)."""
+    ctx = _context(region, config)
+    if trace is not None:
+        emit(
+            trace,
+            "on_part",
+            PartEvent(
+                region.index,
+                region.bbox,
+                region.centroid_xy,
+                region.area_px,
+                ctx.encoded,
+                ctx.origin,
+            ),
+        )
+    seen = np.zeros(ctx.encoded.shape, bool)
+    windows: Windows | None = None
+    best: Grasp | None = None
+    levels: list[LevelStats] = []
+    level = 0
+    for level in range(1, config.max_level + 1):
+        start = time.perf_counter()
+        windows = expand(
+            windows, root=ctx.root, count_table=ctx.tables.count, shape=ctx.encoded.shape
+        )
+        samples = midline_samples(ctx.encoded, windows, seen)
+        scored = _score(ctx, samples, windows, obstacles, gripper, config)
+        accepted = np.flatnonzero(scored.reason == Reason.ACCEPTED)
+        if accepted.size:
+            # argmin takes the first of equal costs: sampling order is deterministic.
+            i = int(accepted[np.argmin(scored.cost[accepted])])
+            if best is None or scored.cost[i] < best.cost:
+                best = _grasp(ctx, scored, i, level)
+        elapsed_ms = (time.perf_counter() - start) * 1e3
+        levels.append(LevelStats(level, len(windows), len(samples), int(accepted.size), elapsed_ms))
+        if trace is not None:
+            _emit_level(trace, ctx, windows, scored, levels[-1])
+        if (config.early_stop and best is not None) or len(windows) == 0:
+            break
+    if trace is not None:
+        emit(trace, "on_choice", ChoiceEvent(region.index, best, level))
+    return Part(region.index, region.centroid_xy, region.area_px, region.bbox, best, tuple(levels))
+
+
+def _emit_level(
+    trace: TraceObserver, ctx: _PartContext, windows: Windows, s: _Scored, stats: LevelStats
+) -> None:
+    """Send one level's window and candidate events, in image coordinates."""
+    offset = np.array(ctx.origin, np.float64)
+    idx = ctx.region.index
+    emit(
+        trace,
+        "on_level",
+        LevelEvent(
+            idx,
+            stats.level,
+            _window_boxes(ctx, windows),
+            windows.size_px,
+            stats.candidates,
+            stats.accepted,
+            stats.time_ms,
+        ),
+    )
+    emit(
+        trace,
+        "on_candidates",
+        CandidateBatch(
+            idx,
+            stats.level,
+            s.p1 + offset,
+            s.p2 + offset,
+            s.width,
+            s.curvature,
+            s.parallelism,
+            s.com_distance,
+            s.cost,
+            s.reason,
+        ),
+    )
+
+
+def _sum_levels(parts: list[Part]) -> tuple[LevelStats, ...]:
+    """Per-level sums over parts."""
+    out: dict[int, list[float]] = {}
+    for part in parts:
+        for s in part.levels:
+            acc = out.setdefault(s.level, [0, 0, 0, 0.0])
+            acc[0] += s.windows
+            acc[1] += s.candidates
+            acc[2] += s.accepted
+            acc[3] += s.time_ms
+    return tuple(
+        LevelStats(lv, int(a[0]), int(a[1]), int(a[2]), a[3]) for lv, a in sorted(out.items())
+    )
+
+
+def plan_grasp(
+    image: NDArray[np.uint8],
+    *,
+    gripper: Gripper | None = None,
+    config: PlannerConfig | None = None,
+    trace: TraceObserver | None = None,
+) -> PlanResult:
+    """Plan a parallel-jaw grasp for every part in an image (the paper's planner).
+
+    Parameters
+    ----------
+    image : numpy.ndarray
+        HxW uint8 grey or HxWx3 uint8 BGR, the camera looking down on the parts. Parts must not
+        touch the image border.
+    gripper : Gripper, optional
+        Jaw opening and finger rectangles in pixels; default ``Gripper()``.
+    config : PlannerConfig, optional
+        Cost weights, acceptance, levels, segmentation; default ``PlannerConfig()``.
+    trace : TraceObserver, optional
+        Receives every part, level, candidate batch and choice. None costs nothing.
+
+    Returns
+    -------
+    PlanResult
+        Deterministic: the same image, gripper and config give the same result, timing aside.
+
+    Raises
+    ------
+    InvalidImageError
+        Wrong type, dtype, shape, or an empty image.
+    InvalidConfigError
+        ``gripper`` or ``config`` of the wrong type (their fields are checked on construction).
+    PartClippedError
+        A part touches the image edge (unless ``config.on_clipped_part == "skip"``).
+    """
+    t0 = time.perf_counter()
+    gripper = Gripper() if gripper is None else gripper
+    config = PlannerConfig() if config is None else config
+    if not isinstance(gripper, Gripper):
+        raise InvalidConfigError("plan_grasp", "gripper", gripper, "must be a Gripper")
+    if not isinstance(config, PlannerConfig):
+        raise InvalidConfigError("plan_grasp", "config", config, "must be a PlannerConfig")
+    grey = as_grey(image)
+    seg = segment(grey, config)
+    t1 = time.perf_counter()
+    parts = [_plan_part(r, seg.obstacles, gripper, config, trace) for r in seg.parts]
+    parts.sort(key=lambda p: (p.grasp is None, p.grasp.cost if p.grasp else 0.0, p.index))
+    best = parts[0].grasp if parts else None
+    status: Status = "no_part" if not parts else ("ok" if best is not None else "no_grasp")
+    t2 = time.perf_counter()
+    result = PlanResult(
+        status=status,
+        grasp=best,
+        parts=tuple(parts),
+        levels=_sum_levels(parts),
+        timing=Timing((t1 - t0) * 1e3, (t2 - t1) * 1e3, (t2 - t0) * 1e3),
+    )
+    if trace is not None:
+        emit(trace, "on_result", result)
+    return result

@@ -1,0 +1,222 @@
+"""Planner results: frozen dataclasses with a plain JSON-able ``to_dict()`` (the wire format)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+Status = Literal["ok", "no_grasp", "no_part"]
+Point = tuple[float, float]
+
+
+def _pt(p: Point) -> list[float]:
+    """A point as a JSON list [x, y]."""
+    return [float(p[0]), float(p[1])]
+
+
+@dataclass(frozen=True)
+class GraspFeatures:
+    """The three features of the cost (paper eq. 1).
+
+    Attributes
+    ----------
+    curvature : float
+        Mean orientation spread at the two contacts, rad.
+    parallelism : float
+        Axial difference of the two contact normals, rad in [0, pi/2].
+    com_distance : float
+        Distance from the centre of area to the grasp axis, in part radii (sqrt(area/pi)).
+    """
+
+    curvature: float
+    parallelism: float
+    com_distance: float
+
+    def to_dict(self) -> dict[str, float]:
+        """JSON-able dict."""
+        return {
+            "curvature": float(self.curvature),
+            "parallelism": float(self.parallelism),
+            "com_distance": float(self.com_distance),
+        }
+
+
+@dataclass(frozen=True)
+class Grasp:
+    """A parallel-jaw grasp in image pixels (x = column, y = row, origin at the top-left pixel's
+    centre).
+
+    Attributes
+    ----------
+    p1 : tuple of float
+        First contact (x, y): where the jaw face of finger 1 touches the part's boundary. It is
+        the sampled midline pixel moved half a pixel outward along the normal, onto the edge.
+    p2 : tuple of float
+        Opposite contact (x, y), the first exit of the inward normal ray from p1.
+    center : tuple of float
+        Midpoint of p1 and p2: where the gripper's centre goes.
+    angle_rad : float
+        Direction of the closing axis p1 -> p2, from +x towards +y, mod pi, in [0, pi).
+    width_px : float
+        |p2 - p1|: the jaw gap at contact.
+    cost : float
+        Paper eq. (1) value; lower is better, acceptable at or below ``accept_cost``.
+    features : GraspFeatures
+    level : int
+        Quadtree level at which the grasp was found.
+    part_index : int
+        Index of the part gripped (see :class:`Part`).
+    """
+
+    p1: Point
+    p2: Point
+    center: Point
+    angle_rad: float
+    width_px: float
+    cost: float
+    features: GraspFeatures
+    level: int
+    part_index: int
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able dict (points as [x, y])."""
+        return {
+            "p1": _pt(self.p1),
+            "p2": _pt(self.p2),
+            "center": _pt(self.center),
+            "angle_rad": float(self.angle_rad),
+            "width_px": float(self.width_px),
+            "cost": float(self.cost),
+            "level": int(self.level),
+            "part_index": int(self.part_index),
+            "features": self.features.to_dict(),
+        }
+
+
+@dataclass(frozen=True)
+class LevelStats:
+    """What one quadtree level did.
+
+    Attributes
+    ----------
+    level : int
+    windows : int
+        Windows kept (those containing boundary).
+    candidates : int
+        First contacts examined (midline boundary pixels not seen at a shallower level).
+    accepted : int
+        Candidates with a valid opposite point, within the opening, at or below the accepted
+        cost, and collision free.
+    time_ms : float
+        Wall time to expand and score the level, milliseconds.
+    """
+
+    level: int
+    windows: int
+    candidates: int
+    accepted: int
+    time_ms: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able dict."""
+        return {
+            "level": self.level,
+            "windows": self.windows,
+            "candidates": self.candidates,
+            "accepted": self.accepted,
+            "time_ms": float(self.time_ms),
+        }
+
+
+@dataclass(frozen=True)
+class Part:
+    """One part found in the image (holes filled).
+
+    Attributes
+    ----------
+    index : int
+        Stable index: raster order of the bounding box's top-left corner.
+    centroid : tuple of float
+        Centre of area (x, y), px.
+    area_px : float
+        Pixel count of the filled part.
+    bbox : tuple of int
+        (x, y, w, h), px.
+    grasp : Grasp or None
+        Best grasp of this part, None if none is acceptable through ``max_level``.
+    levels : tuple of LevelStats
+        The levels examined for this part.
+    """
+
+    index: int
+    centroid: Point
+    area_px: float
+    bbox: tuple[int, int, int, int]
+    grasp: Grasp | None
+    levels: tuple[LevelStats, ...]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able dict."""
+        return {
+            "index": self.index,
+            "centroid": _pt(self.centroid),
+            "area_px": float(self.area_px),
+            "bbox": [int(v) for v in self.bbox],
+            "grasp": None if self.grasp is None else self.grasp.to_dict(),
+            "levels": [s.to_dict() for s in self.levels],
+        }
+
+
+@dataclass(frozen=True)
+class Timing:
+    """Where the time went, milliseconds."""
+
+    segment_ms: float
+    search_ms: float
+    total_ms: float
+
+    def to_dict(self) -> dict[str, float]:
+        """JSON-able dict keyed ``segment``, ``search``, ``total`` (values in ms)."""
+        return {"segment": self.segment_ms, "search": self.search_ms, "total": self.total_ms}
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """What :func:`~planner_core.plan_grasp` returns.
+
+    Attributes
+    ----------
+    status : {"ok", "no_grasp", "no_part"}
+        ``"ok"`` when some part has a grasp; ``"no_grasp"`` when parts were found but none has an
+        acceptable grasp; ``"no_part"`` when segmentation found no part.
+    grasp : Grasp or None
+        The best grasp over all parts (that of ``parts[0]``).
+    parts : tuple of Part
+        All parts, best first: parts with a grasp by increasing cost, then the rest by index.
+    levels : tuple of LevelStats
+        Per level, the sums over parts (time included).
+    timing : Timing
+    """
+
+    status: Status
+    grasp: Grasp | None
+    parts: tuple[Part, ...]
+    levels: tuple[LevelStats, ...]
+    timing: Timing
+
+    def part(self, index: int) -> Part:
+        """The part with this stable ``index``; KeyError if there is none."""
+        for p in self.parts:
+            if p.index == index:
+                return p
+        raise KeyError(f"no part with index {index}; have {sorted(p.index for p in self.parts)}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able dict: status, grasp, parts, levels and timing_ms."""
+        return {
+            "status": self.status,
+            "grasp": None if self.grasp is None else self.grasp.to_dict(),
+            "parts": [p.to_dict() for p in self.parts],
+            "levels": [s.to_dict() for s in self.levels],
+            "timing_ms": self.timing.to_dict(),
+        }

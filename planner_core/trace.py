@@ -1,0 +1,202 @@
+"""The trace observer: how the planner reports every level, candidate and choice.
+
+Subclass :class:`TraceObserver` and override the events you need (all default to no-ops), then
+pass an instance as ``plan_grasp(..., trace=observer)``. Events carry numpy arrays in image
+pixel coordinates; treat them as read-only. Candidates come as one :class:`CandidateBatch` per
+part and level (the per-candidate records are its rows, see :meth:`CandidateBatch.records`), so
+tracing thousands of candidates stays cheap. With ``trace=None`` no event is even built.
+
+An observer that raises does not break planning: the exception is logged as a warning on the
+``planner_core.trace`` logger and planning continues.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from planner_core.result import Grasp, PlanResult
+
+_log = logging.getLogger("planner_core.trace")
+
+
+class Reason(IntEnum):
+    """What became of a candidate. Checked in this order; the first failing check is reported."""
+
+    ACCEPTED = 0
+    NO_OPPOSITE = 1  # inward side unclear, or the part is thinner than a pixel there
+    WIDTH = 2  # the contacts are farther apart than the gripper's max opening
+    COST = 3  # cost above accept_cost
+    COLLISION = 4  # a finger rectangle covers part pixels
+
+    @property
+    def label(self) -> str:
+        """Lower-case name, as used in JSON and logs."""
+        return self.name.lower()
+
+
+@dataclass(frozen=True)
+class PartEvent:
+    """A part was found and encoded.
+
+    ``encoded`` is the paper's boundary image of this part alone (0 background, 255 interior,
+    1..254 normal orientation) over a crop whose top-left pixel is at ``origin_xy`` in the image.
+    """
+
+    part_index: int
+    bbox: tuple[int, int, int, int]
+    centroid_xy: tuple[float, float]
+    area_px: float
+    encoded: NDArray[np.uint8]
+    origin_xy: tuple[int, int]
+
+
+@dataclass(frozen=True)
+class LevelEvent:
+    """A quadtree level of one part was expanded and scored.
+
+    ``windows_xyxy`` is (K, 4) float64: the kept windows as pixel-edge boxes
+    [x_min, y_min, x_max, y_max] in image coordinates.
+    """
+
+    part_index: int
+    level: int
+    windows_xyxy: NDArray[np.float64]
+    window_size_px: float
+    candidates: int
+    accepted: int
+    time_ms: float
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One candidate grasp (a row of :class:`CandidateBatch`). NaN where not computed."""
+
+    part_index: int
+    level: int
+    p1: tuple[float, float]
+    p2: tuple[float, float]
+    width_px: float
+    curvature: float
+    parallelism: float
+    com_distance: float
+    cost: float
+    reason: Reason
+
+
+@dataclass(frozen=True)
+class CandidateBatch:
+    """All candidates of one level of one part, as parallel (N,) arrays.
+
+    ``p1`` and ``p2`` are (N, 2) float64 (x, y) image px; ``p2``, the width and the features are
+    NaN where no opposite point was found. ``reason`` holds :class:`Reason` values (uint8).
+    """
+
+    part_index: int
+    level: int
+    p1: NDArray[np.float64]
+    p2: NDArray[np.float64]
+    width_px: NDArray[np.float64]
+    curvature: NDArray[np.float64]
+    parallelism: NDArray[np.float64]
+    com_distance: NDArray[np.float64]
+    cost: NDArray[np.float64]
+    reason: NDArray[np.uint8]
+
+    def __len__(self) -> int:
+        return int(self.reason.size)
+
+    def records(self) -> Iterator[Candidate]:
+        """The candidates one by one."""
+        for i in range(len(self)):
+            yield Candidate(
+                self.part_index,
+                self.level,
+                (float(self.p1[i, 0]), float(self.p1[i, 1])),
+                (float(self.p2[i, 0]), float(self.p2[i, 1])),
+                float(self.width_px[i]),
+                float(self.curvature[i]),
+                float(self.parallelism[i]),
+                float(self.com_distance[i]),
+                float(self.cost[i]),
+                Reason(int(self.reason[i])),
+            )
+
+
+@dataclass(frozen=True)
+class ChoiceEvent:
+    """The planner settled on a part's grasp (None: nothing acceptable through ``level``)."""
+
+    part_index: int
+    grasp: Grasp | None
+    level: int
+
+
+class TraceObserver:
+    """Receives the planner's events; override what you need. Every method defaults to a no-op."""
+
+    def on_part(self, event: PartEvent) -> None:
+        """A part was segmented and encoded."""
+
+    def on_level(self, event: LevelEvent) -> None:
+        """A level of a part was expanded and scored (called before its candidates)."""
+
+    def on_candidates(self, batch: CandidateBatch) -> None:
+        """The scored candidates of a level of a part."""
+
+    def on_choice(self, event: ChoiceEvent) -> None:
+        """A part's grasp was chosen (or none was)."""
+
+    def on_result(self, result: PlanResult) -> None:
+        """The final result, just before :func:`~planner_core.plan_grasp` returns it."""
+
+
+def emit(observer: TraceObserver, method: str, event: object) -> None:
+    """Call ``observer.<method>(event)``; an exception there is logged, never raised."""
+    try:
+        getattr(observer, method)(event)
+    except Exception:
+        _log.warning(
+            "trace observer %s.%s failed; planning continues",
+            type(observer).__name__,
+            method,
+            exc_info=True,
+        )
+
+
+class TraceRecorder(TraceObserver):
+    """An observer that keeps every event in lists, e.g. for drawing an overlay or for tests."""
+
+    def __init__(self) -> None:
+        self.parts: list[PartEvent] = []
+        self.levels: list[LevelEvent] = []
+        self.candidates: list[CandidateBatch] = []
+        self.choices: list[ChoiceEvent] = []
+        self.results: list[PlanResult] = []
+
+    def on_part(self, event: PartEvent) -> None:
+        """Keep it."""
+        self.parts.append(event)
+
+    def on_level(self, event: LevelEvent) -> None:
+        """Keep it."""
+        self.levels.append(event)
+
+    def on_candidates(self, batch: CandidateBatch) -> None:
+        """Keep it."""
+        self.candidates.append(batch)
+
+    def on_choice(self, event: ChoiceEvent) -> None:
+        """Keep it."""
+        self.choices.append(event)
+
+    def on_result(self, result: PlanResult) -> None:
+        """Keep it."""
+        self.results.append(result)

@@ -1,0 +1,134 @@
+"""``grasp-plan IMAGE``: plan one image from the command line, optionally writing an overlay."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import cast
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from planner_core import Gripper, PlannerConfig, PlannerError, PlanResult, TraceRecorder, plan_grasp
+from planner_core.overlay import draw_overlay
+
+_log = logging.getLogger("service.plan_cli")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line interface."""
+    g, c = Gripper(), PlannerConfig()
+    p = argparse.ArgumentParser(prog="grasp-plan", description=__doc__)
+    p.add_argument("image", type=Path, help="image file (PNG, JPEG, ...), grey or colour")
+    p.add_argument(
+        "--max-opening",
+        type=float,
+        default=g.max_opening_px,
+        metavar="PX",
+        help=f"largest jaw gap, px (default {g.max_opening_px:g})",
+    )
+    p.add_argument(
+        "--finger-width",
+        type=float,
+        default=g.finger_width_px,
+        metavar="PX",
+        help=f"finger extent across the axis, px (default {g.finger_width_px:g})",
+    )
+    p.add_argument(
+        "--finger-thickness",
+        type=float,
+        default=g.finger_thickness_px,
+        metavar="PX",
+        help=f"finger extent along the axis, px (default {g.finger_thickness_px:g})",
+    )
+    p.add_argument(
+        "--max-level",
+        type=int,
+        default=c.max_level,
+        metavar="N",
+        help=f"deepest quadtree level (default {c.max_level})",
+    )
+    p.add_argument(
+        "--segmentation",
+        choices=["background", "local", "otsu"],
+        default=c.segmentation,
+        help=f"thresholding (default {c.segmentation})",
+    )
+    p.add_argument(
+        "--overlay",
+        type=Path,
+        metavar="OUT.png",
+        help="write the image with outline, windows, candidates and grasp drawn",
+    )
+    p.add_argument("--json", action="store_true", help="print the full result as JSON")
+    return p
+
+
+def read_image(path: Path) -> NDArray[np.uint8] | None:
+    """An image file as uint8 grey or BGR (alpha dropped, 16-bit scaled); None if unreadable."""
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        return None
+    if image.ndim == 3 and image.shape[2] == 4:
+        image = cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
+    if image.dtype != np.uint8:
+        # 16-bit PNGs and the like: scale to 8 bits rather than refuse.
+        image = cv2.normalize(image, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    return cast(NDArray[np.uint8], image)
+
+
+def _summary(result: PlanResult) -> str:
+    """A few human-readable lines."""
+    lines = [
+        f"status: {result.status}  parts: {len(result.parts)}  "
+        f"time: {result.timing.total_ms:.2f} ms"
+    ]
+    for part in result.parts:
+        g = part.grasp
+        if g is None:
+            lines.append(
+                f"  part #{part.index}: no acceptable grasp (levels 1..{len(part.levels)})"
+            )
+            continue
+        lines.append(
+            f"  part #{part.index}: p1=({g.p1[0]:.1f}, {g.p1[1]:.1f}) "
+            f"p2=({g.p2[0]:.1f}, {g.p2[1]:.1f}) width={g.width_px:.1f}px "
+            f"angle={np.degrees(g.angle_rad):.1f}deg cost={g.cost:.3f} level={g.level}"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; returns the process exit code (0 ok or no grasp, 2 bad input)."""
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    args = build_parser().parse_args(argv)
+    image = read_image(args.image)
+    if image is None:
+        print(f"grasp-plan: cannot read an image from {args.image}", file=sys.stderr)
+        return 2
+    try:
+        gripper = Gripper(args.max_opening, args.finger_width, args.finger_thickness)
+        config = PlannerConfig(max_level=args.max_level, segmentation=args.segmentation)
+        trace = TraceRecorder() if args.overlay else None
+        result = plan_grasp(image, gripper=gripper, config=config, trace=trace)
+    except PlannerError as exc:
+        print(f"grasp-plan: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(result.to_dict(), indent=2) if args.json else _summary(result))
+    if args.overlay:
+        args.overlay.parent.mkdir(parents=True, exist_ok=True)
+        canvas = draw_overlay(image, result, gripper=gripper, trace=trace)
+        if not cv2.imwrite(str(args.overlay), canvas):
+            print(f"grasp-plan: cannot write {args.overlay}", file=sys.stderr)
+            return 2
+        _log.info("overlay written to %s", args.overlay)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,97 @@
+"""Gripper / PlannerConfig validation and the image checks."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planner_core import (
+    Gripper,
+    InvalidConfigError,
+    InvalidImageError,
+    PlannerConfig,
+    PlannerError,
+    plan_grasp,
+)
+
+
+def test_defaults_are_documented_values() -> None:
+    g = Gripper()
+    assert (g.max_opening_px, g.finger_width_px, g.finger_thickness_px) == (220.0, 24.0, 10.0)
+    c = PlannerConfig()
+    assert c.accept_cost == 0.7
+    assert c.max_level == 5
+    assert c.segmentation == "background"
+
+
+@pytest.mark.parametrize("field", ["max_opening_px", "finger_width_px", "finger_thickness_px"])
+@pytest.mark.parametrize("value", [0.0, -3.0, math.nan, math.inf, "10", True])
+def test_gripper_rejects_bad_sizes(field: str, value: object) -> None:
+    with pytest.raises(InvalidConfigError) as info:
+        Gripper(**{field: value})  # type: ignore[arg-type]
+    assert field in str(info.value)
+    assert isinstance(info.value, PlannerError)
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("a_curvature", math.nan),
+        ("b_parallelism", -1.0),
+        ("c_com_distance", math.inf),
+        ("accept_cost", 0.0),
+        ("max_level", 0),
+        ("max_level", 11),
+        ("max_level", 2.0),
+        ("segmentation", "magic"),
+        ("local_block_px", 10),
+        ("min_part_area_px", 0),
+        ("on_clipped_part", "ignore"),
+        ("early_stop", 1),
+        ("normal_sigma_px", 0.0),
+    ],
+)
+def test_config_rejects_bad_values(field: str, value: object) -> None:
+    with pytest.raises(InvalidConfigError, match=field):
+        PlannerConfig(**{field: value})  # type: ignore[arg-type]
+
+
+def test_from_dict_refuses_unknown_fields() -> None:
+    assert PlannerConfig.from_dict({"max_level": 3}).max_level == 3
+    with pytest.raises(InvalidConfigError, match="unknown field"):
+        PlannerConfig.from_dict({"max_levels": 3})
+    assert Gripper.from_dict(Gripper().to_dict()) == Gripper()
+
+
+@pytest.mark.parametrize(
+    ("image", "fragment"),
+    [
+        (np.zeros((0, 0), np.uint8), "empty"),
+        (np.zeros((10, 0), np.uint8), "empty"),
+        (np.zeros((64, 64), np.float32), "dtype"),
+        (np.zeros((64, 64, 4), np.uint8), "channels"),
+        (np.zeros((64, 64, 3, 1), np.uint8), "shape"),
+        (np.zeros((4, 64), np.uint8), "sides"),
+        ([[0, 1], [2, 3]], "ndarray"),
+    ],
+)
+def test_bad_images_raise_typed_errors(image: object, fragment: str) -> None:
+    with pytest.raises(InvalidImageError, match=fragment):
+        plan_grasp(image)  # type: ignore[arg-type]
+
+
+def test_wrong_argument_types_are_planner_errors() -> None:
+    img = np.zeros((64, 64), np.uint8)
+    with pytest.raises(InvalidConfigError, match="gripper"):
+        plan_grasp(img, gripper={"max_opening_px": 3})  # type: ignore[arg-type]
+    with pytest.raises(InvalidConfigError, match="config"):
+        plan_grasp(img, config={})  # type: ignore[arg-type]
+
+
+def test_blank_image_has_no_part() -> None:
+    result = plan_grasp(np.full((120, 160), 90, np.uint8))
+    assert result.status == "no_part"
+    assert result.grasp is None
+    assert result.parts == ()
