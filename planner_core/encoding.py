@@ -9,6 +9,7 @@ taken mod pi and quantised to 254 codes: code ``k`` stands for ``(k - 1 + 0.5) *
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -45,6 +46,58 @@ def theta_to_code(theta: NDArray[np.float64]) -> NDArray[np.uint8]:
     return (np.clip(k, 0, N_CODES - 1) + 1).astype(np.uint8)
 
 
+@dataclass(frozen=True)
+class BoundaryImage:
+    """An encoded boundary image together with its boundary pixels.
+
+    Attributes
+    ----------
+    encoded : numpy.ndarray
+        HxW uint8: 0 background, 255 interior, 1..254 boundary orientation codes.
+    xs, ys : numpy.ndarray
+        (N,) int64 columns and rows of the boundary pixels, in raster order.
+    codes : numpy.ndarray
+        (N,) uint8 their codes (``encoded[ys, xs]``).
+    """
+
+    encoded: NDArray[np.uint8]
+    xs: NDArray[np.int64]
+    ys: NDArray[np.int64]
+    codes: NDArray[np.uint8]
+
+
+def encode_part(mask: NDArray[np.uint8], *, normal_sigma_px: float = 2.0) -> BoundaryImage:
+    """Encode a filled part mask as the paper's boundary image; see :func:`encode_boundary`."""
+    inside = (mask != 0).astype(np.uint8)
+    w = inside.shape[1]
+    eroded = cv2.erode(inside, _KERNEL, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    out: NDArray[np.uint8] = inside * np.uint8(INTERIOR)
+    # cv2.findNonZero is ~10x faster than np.nonzero here; it returns int32 (x, y) points in
+    # raster order ((N, 1, 2) or (N, 2) depending on the OpenCV version), or None.
+    found = cv2.findNonZero(cv2.subtract(inside, eroded))
+    if found is None:
+        empty = np.zeros(0, np.int64)
+        return BoundaryImage(out, empty, empty, np.zeros(0, np.uint8))
+    points = found.reshape(-1, 2).astype(np.int64)
+    xs, ys = points[:, 0], points[:, 1]
+    # Blur the 0/255 mask in 8 bits (fast; ample precision for the angle) with a 2-sigma
+    # kernel, pad by one pixel, and take the 3x3 Sobel gradient at the boundary pixels only.
+    k = 2 * math.ceil(2.0 * normal_sigma_px) + 1
+    smooth = cv2.GaussianBlur(out, (k, k), normal_sigma_px, borderType=cv2.BORDER_CONSTANT)
+    padded = cv2.copyMakeBorder(smooth, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
+    flat = padded.ravel().astype(np.int32)
+    stride = w + 2
+    i = (ys + 1) * stride + (xs + 1)
+    tl, tc, tr = flat[i - stride - 1], flat[i - stride], flat[i - stride + 1]
+    ml, mr = flat[i - 1], flat[i + 1]
+    bl, bc, br = flat[i + stride - 1], flat[i + stride], flat[i + stride + 1]
+    gx = (tr + 2 * mr + br) - (tl + 2 * ml + bl)
+    gy = (bl + 2 * bc + br) - (tl + 2 * tc + tr)
+    codes = theta_to_code(np.arctan2(gy, gx).astype(np.float64))
+    out[ys, xs] = codes
+    return BoundaryImage(out, xs, ys, codes)
+
+
 def encode_boundary(mask: NDArray[np.uint8], *, normal_sigma_px: float = 2.0) -> NDArray[np.uint8]:
     """Encode a filled part mask as the paper's boundary image.
 
@@ -62,15 +115,4 @@ def encode_boundary(mask: NDArray[np.uint8], *, normal_sigma_px: float = 2.0) ->
         HxW uint8: 0 background, 255 interior, 1..254 boundary orientation codes
         (see :func:`code_to_theta`).
     """
-    inside = (mask != 0).astype(np.uint8)
-    eroded = cv2.erode(inside, _KERNEL, borderType=cv2.BORDER_CONSTANT, borderValue=0)
-    boundary = (inside != 0) & (eroded == 0)
-    smooth = cv2.GaussianBlur(inside.astype(np.float32), (0, 0), normal_sigma_px)
-    ys, xs = np.nonzero(boundary)
-    out: NDArray[np.uint8] = inside * np.uint8(INTERIOR)
-    if ys.size:
-        gx = cv2.Sobel(smooth, cv2.CV_32F, 1, 0, ksize=3)
-        gy = cv2.Sobel(smooth, cv2.CV_32F, 0, 1, ksize=3)
-        theta = np.arctan2(gy[ys, xs], gx[ys, xs]).astype(np.float64)
-        out[ys, xs] = theta_to_code(theta)
-    return out
+    return encode_part(mask, normal_sigma_px=normal_sigma_px).encoded

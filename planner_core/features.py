@@ -17,8 +17,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner_core.config import PlannerConfig
-from planner_core.encoding import code_to_theta
-from planner_core.quadtree import IntArray, boundary_indicator, box_sum, summed_area
+from planner_core.encoding import BoundaryImage, code_to_theta
+from planner_core.quadtree import IntArray, box_sum, summed_area
 
 FloatArray = NDArray[np.float64]
 
@@ -32,18 +32,22 @@ class OrientationTables:
     histogram for the curvature; these tables are its sufficient statistics).
     """
 
-    count: NDArray[np.float64]
-    cos2: NDArray[np.float64]
-    sin2: NDArray[np.float64]
+    count: NDArray[np.float32]
+    cos2: NDArray[np.float32]
+    sin2: NDArray[np.float32]
 
     @staticmethod
-    def of(encoded: NDArray[np.uint8]) -> OrientationTables:
+    def of(boundary: BoundaryImage) -> OrientationTables:
         """Build the tables for an encoded boundary image."""
-        b = boundary_indicator(encoded)
-        theta2 = np.nan_to_num(2.0 * code_to_theta(encoded)).astype(np.float32)
-        return OrientationTables(
-            summed_area(b), summed_area(b * np.cos(theta2)), summed_area(b * np.sin(theta2))
-        )
+        shape = boundary.encoded.shape
+        count = np.zeros(shape, np.float32)
+        cos2 = np.zeros(shape, np.float32)
+        sin2 = np.zeros(shape, np.float32)
+        theta2 = 2.0 * code_to_theta(boundary.codes)
+        count[boundary.ys, boundary.xs] = 1.0
+        cos2[boundary.ys, boundary.xs] = np.cos(theta2)
+        sin2[boundary.ys, boundary.xs] = np.sin(theta2)
+        return OrientationTables(summed_area(count), summed_area(cos2), summed_area(sin2))
 
     def spread(self, cx: IntArray, cy: IntArray, half: int) -> FloatArray:
         """Circular std (rad) of normal orientation in boxes of half-side ``half`` at (cx, cy)."""
@@ -53,7 +57,7 @@ class OrientationTables:
         n = box_sum(self.count, x0, y0, x1, y1)
         c = box_sum(self.cos2, x0, y0, x1, y1)
         s = box_sum(self.sin2, x0, y0, x1, y1)
-        r = np.clip(np.hypot(c, s) / np.maximum(n, 1.0), 1e-12, 1.0)
+        r = np.clip(np.hypot(c, s).astype(np.float64) / np.maximum(n, 1.0), 1e-12, 1.0)
         # Std of the doubled angle is sqrt(-2 ln R); halve it back to the normal's angle.
         spread: FloatArray = 0.5 * np.sqrt(-2.0 * np.log(r))
         return spread

@@ -11,11 +11,11 @@ from numpy.typing import NDArray
 
 from planner_core.collision import finger_hits
 from planner_core.config import Gripper, PlannerConfig
-from planner_core.encoding import BACKGROUND, INTERIOR, code_to_theta, encode_boundary
+from planner_core.encoding import BACKGROUND, INTERIOR, code_to_theta, encode_part
 from planner_core.errors import InvalidConfigError
 from planner_core.features import OrientationTables, axial_difference, axis_offset, cost
 from planner_core.image import as_grey
-from planner_core.opposite import first_exit, inside_distance, inward_sign
+from planner_core.opposite import DistanceMap, first_exit, inside_distance, inward_sign
 from planner_core.quadtree import Root, Windows, expand
 from planner_core.result import (
     Grasp,
@@ -53,7 +53,7 @@ class _PartContext:
 
     region: PartRegion
     encoded: NDArray[np.uint8]
-    dist: NDArray[np.float32]
+    dist: DistanceMap
     tables: OrientationTables
     origin: tuple[int, int]
     root: Root
@@ -148,14 +148,14 @@ def _score(
 def _context(region: PartRegion, config: PlannerConfig) -> _PartContext:
     """Crop, encode and tabulate one part."""
     mask, origin = region.mask(_CROP_PAD_PX)
-    encoded = encode_boundary(mask, normal_sigma_px=config.normal_sigma_px)
+    boundary = encode_part(mask, normal_sigma_px=config.normal_sigma_px)
     x, y, w, h = region.bbox
     ox, oy = origin
     return _PartContext(
         region=region,
-        encoded=encoded,
+        encoded=boundary.encoded,
         dist=inside_distance(mask),
-        tables=OrientationTables.of(encoded),
+        tables=OrientationTables.of(boundary),
         origin=origin,
         root=Root.around((x - ox, y - oy, w, h)),
         centroid=(region.centroid_xy[0] - ox, region.centroid_xy[1] - oy),

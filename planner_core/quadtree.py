@@ -56,14 +56,18 @@ class Windows:
         return int(self.ix.size)
 
 
-def summed_area(values: NDArray[np.float64] | NDArray[np.float32]) -> NDArray[np.float64]:
-    """(H+1)x(W+1) float64 summed-area table of an HxW array."""
-    return cast(NDArray[np.float64], cv2.integral(values, sdepth=cv2.CV_64F))
+def summed_area(values: NDArray[np.float32]) -> NDArray[np.float32]:
+    """(H+1)x(W+1) float32 summed-area table of an HxW float32 array.
+
+    float32 is exact for counts below 2**24 and ample for the sums of unit vectors taken
+    here (only boundary pixels are nonzero), at a third of the cost of float64.
+    """
+    return cast(NDArray[np.float32], cv2.integral(values, sdepth=cv2.CV_32F))
 
 
 def box_sum(
-    table: NDArray[np.float64], x0: IntArray, y0: IntArray, x1: IntArray, y1: IntArray
-) -> NDArray[np.float64]:
+    table: NDArray[np.float32], x0: IntArray, y0: IntArray, x1: IntArray, y1: IntArray
+) -> NDArray[np.float32]:
     """Sums over boxes [y0:y1, x0:x1] from a summed-area table (indices already clipped)."""
     return table[y1, x1] - table[y0, x1] - table[y1, x0] + table[y0, x0]
 
@@ -88,7 +92,7 @@ def _bounds(
 
 
 def expand(
-    parent: Windows | None, *, root: Root, count_table: NDArray[np.float64], shape: tuple[int, int]
+    parent: Windows | None, *, root: Root, count_table: NDArray[np.float32], shape: tuple[int, int]
 ) -> Windows:
     """Split every kept window of ``parent`` (or the root, if None) into four; keep mixed ones.
 

@@ -149,6 +149,14 @@ def _threshold_surface(
         residual = np.clip(sign * (values - surface) + _RESIDUAL_OFFSET, 0, 255)
         threshold = _otsu(residual.astype(np.uint8))
         background = residual < threshold
+    # Otsu separates the classes; the edge itself sits where the intensity is halfway between
+    # the part and background levels (a symmetric blur keeps the edge there), so threshold at
+    # the midpoint of the class medians. Otsu's own value drifts towards the larger class and
+    # would grow or shrink parts by up to a pixel.
+    if background.any() and not background.all():
+        lo = float(np.median(residual[background]))
+        hi = float(np.median(residual[~background]))
+        threshold = 0.5 * (lo + hi)
     out: NDArray[np.float64] = (surface + sign * (threshold - _RESIDUAL_OFFSET)).reshape(sh, sw)
     return out, _contrast(residual, threshold)
 

@@ -10,7 +10,7 @@ import pytest
 
 from planner_core import Gripper, PlannerConfig
 from planner_core.collision import finger_corners, finger_hits, finger_offsets
-from planner_core.encoding import encode_boundary
+from planner_core.encoding import encode_part
 from planner_core.features import OrientationTables, axial_difference, axis_offset, cost
 
 
@@ -30,7 +30,7 @@ def test_axial_difference_is_mod_pi_and_symmetric() -> None:
 def test_curvature_is_zero_on_a_straight_edge_and_grows_with_bending() -> None:
     mask = np.zeros((200, 200), np.uint8)
     mask[40:160, 40:160] = 1
-    sq = OrientationTables.of(encode_boundary(mask))
+    sq = OrientationTables.of(encode_part(mask))
     flat = sq.spread(np.array([40]), np.array([100]), 8)[0]
     corner = sq.spread(np.array([40]), np.array([40]), 8)[0]
     assert flat < 0.01
@@ -39,7 +39,7 @@ def test_curvature_is_zero_on_a_straight_edge_and_grows_with_bending() -> None:
     for r in (80, 40, 15):
         disc = np.zeros((200, 200), np.uint8)
         cv2.circle(disc, (100, 100), r, 1, -1)
-        t = OrientationTables.of(encode_boundary(disc))
+        t = OrientationTables.of(encode_part(disc))
         spreads.append(t.spread(np.array([100 - r]), np.array([100]), 8)[0])
     assert spreads[0] < spreads[1] < spreads[2]
     # A 17-px window on a radius-40 circle spans ~0.42 rad of normal; uniform std = span/sqrt(12).
@@ -50,7 +50,7 @@ def test_curvature_sees_codes_1_and_254_as_neighbours() -> None:
     # A vertical edge has normals near 0 = pi: its codes straddle 1 and 254.
     mask = np.zeros((100, 100), np.uint8)
     cv2.fillConvexPoly(mask, np.array([[30, 10], [70, 10], [71, 90], [31, 90]]), 1)
-    t = OrientationTables.of(encode_boundary(mask))
+    t = OrientationTables.of(encode_part(mask))
     # (a linear std of codes straddling 1 and 254 would be ~1.5 rad)
     assert t.spread(np.array([30]), np.array([50]), 10)[0] < 0.1
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from planner_core.encoding import encode_boundary
-from planner_core.opposite import first_exit, inside_distance, inward_sign
+from planner_core.opposite import CHAMFER5_MAX_RATIO, first_exit, inside_distance, inward_sign
 
 
 def _march(mask: np.ndarray, x: float, y: float, dx: float, dy: float, step: float) -> float:
@@ -114,3 +114,22 @@ def test_inward_sign_points_into_the_part() -> None:
     assert inward_sign(
         enc2, np.array([10.0]), np.array([10.0]), np.array([0.0]), np.array([1.0])
     ).tolist() == [0]
+
+
+def test_distance_map_is_a_lower_bound_of_the_euclidean_distance() -> None:
+    # The chamfer ratio constant holds for every displacement up to 150 px.
+    z = np.ones((301, 301), np.uint8)
+    z[150, 150] = 0
+    chamfer = cv2.distanceTransform(z, cv2.DIST_L2, 5)
+    yy, xx = np.mgrid[0:301, 0:301]
+    euclid = np.hypot(xx - 150, yy - 150)
+    assert (chamfer <= CHAMFER5_MAX_RATIO * euclid + 1e-4).all()
+    # And the coarse map bounds the true distance of every pixel of a real mask.
+    rng = np.random.default_rng(5)
+    mask = (cv2.GaussianBlur(rng.random((160, 181)), (0, 0), 5) > 0.5).astype(np.uint8)
+    mask[:2], mask[-2:], mask[:, :2], mask[:, -2:] = 0, 0, 0, 0
+    exact = cv2.distanceTransform(mask, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    dmap = inside_distance(mask)
+    ys, xs = np.nonzero(mask)
+    bound = 2.0 * dmap.coarse[ys >> 1, xs >> 1] - math.sqrt(2.0)
+    assert (bound <= exact[ys, xs] + 1e-4).all()

@@ -28,13 +28,13 @@ def _coins() -> np.ndarray:
 def _finger_overlap(
     mask: np.ndarray, contact: tuple[float, float], out: np.ndarray, gripper: Gripper
 ) -> int:
-    """Pixels of ``mask`` whose centres lie inside the finger rectangle, more than half a pixel
-    beyond its inner face (a pixel mask's staircase reaches half a pixel past any edge)."""
+    """Pixels of ``mask`` whose centres lie inside the finger rectangle more than 1 px beyond its
+    inner face (the contact band: see ``CONTACT_BAND_PX`` in test_shapes.py)."""
     ys, xs = np.nonzero(mask)
     rel = np.stack([xs, ys], axis=1) - np.asarray(contact)
     along = rel @ out
     across = rel @ np.array([-out[1], out[0]])
-    inside = (along > 0.5) & (along <= gripper.finger_thickness_px)
+    inside = (along > 1.0) & (along <= gripper.finger_thickness_px)
     inside &= np.abs(across) <= gripper.finger_width_px / 2
     return int(inside.sum())
 

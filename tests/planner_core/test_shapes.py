@@ -13,6 +13,11 @@ from planner_core.collision import finger_corners
 from planner_core.scenes import SHAPE_NAMES, Scene, demo_scene, make_part, render_scene
 
 GRIPPER = Gripper()
+# A jaw face meets the part along a band as deep as a contact's own uncertainty: contacts sit
+# within about half a pixel of the segmented edge, and a face a few degrees off the edge digs its
+# corners in by up to a pixel (the self-aligning touch of a parallel gripper, not a collision).
+# Beyond that band a finger must not overlap the true part.
+CONTACT_BAND_PX = 1.0
 
 
 @dataclass(frozen=True)
@@ -71,10 +76,21 @@ def check_grasp(scene: Scene, g: Grasp, gripper: Gripper = GRIPPER) -> None:
     assert g.width_px <= gripper.max_opening_px
     assert g.width_px == pytest.approx(float(np.hypot(*(contacts[1] - contacts[0]))), abs=1e-6)
     u = (contacts[1] - contacts[0]) / np.hypot(*(contacts[1] - contacts[0]))
+    band = Gripper(gripper.max_opening_px, gripper.finger_width_px, CONTACT_BAND_PX)
+    body = Gripper(
+        gripper.max_opening_px,
+        gripper.finger_width_px,
+        gripper.finger_thickness_px - CONTACT_BAND_PX,
+    )
     for contact, out in ((g.p1, -u), (g.p2, u)):
-        corners = finger_corners(contact, (float(out[0]), float(out[1])), gripper)
-        overlap = scene.overlap_area_px(corners)
-        assert overlap <= 3.0, f"finger at {contact} overlaps the part by {overlap:.1f} px^2"
+        o = (float(out[0]), float(out[1]))
+        beyond = (contact[0] + CONTACT_BAND_PX * o[0], contact[1] + CONTACT_BAND_PX * o[1])
+        overlap = scene.overlap_area_px(finger_corners(beyond, o, body))
+        assert overlap <= 1.0, f"finger at {contact} overlaps the part by {overlap:.1f} px^2"
+        face = scene.overlap_area_px(finger_corners(contact, o, band))
+        assert face <= 0.5 * gripper.finger_width_px * CONTACT_BAND_PX, (
+            f"jaw face at {contact} is buried in the part ({face:.1f} px^2)"
+        )
 
 
 def _plan(scene: Scene, **cfg: object) -> PlanResult:

@@ -1,0 +1,86 @@
+"""``grasp-plan``: the one-shot command line, run as a real process."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from planner_core.scenes import demo_scene
+
+
+def _run(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "service.plan_cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+
+
+@pytest.fixture
+def scene_png(tmp_path: Path) -> Path:
+    path = tmp_path / "scene.png"
+    assert cv2.imwrite(str(path), np.asarray(demo_scene("u_shape").image))
+    return path
+
+
+def test_json_and_overlay(scene_png: Path, tmp_path: Path) -> None:
+    overlay = tmp_path / "sub" / "overlay.png"
+    proc = _run(
+        str(scene_png),
+        "--json",
+        "--overlay",
+        str(overlay),
+        "--max-level",
+        "4",
+        "--max-opening",
+        "200",
+        "--finger-width",
+        "20",
+        "--finger-thickness",
+        "8",
+    )
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    assert result["status"] == "ok"
+    assert result["grasp"]["width_px"] <= 200
+    assert all(len(p["levels"]) <= 4 for p in result["parts"])
+    img = cv2.imread(str(overlay))
+    assert img is not None
+    assert img.shape == (480, 640, 3)
+    # Something was drawn in colour over the grey scene.
+    b, g, r = (img[..., i].astype(int) for i in range(3))
+    assert (np.abs(b - g) + np.abs(g - r) > 60).sum() > 500
+
+
+def test_summary_text(scene_png: Path) -> None:
+    proc = _run(str(scene_png))
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("status: ok")
+    assert "part #0" in proc.stdout
+
+
+def test_bad_inputs_exit_2_with_a_message(tmp_path: Path) -> None:
+    proc = _run(str(tmp_path / "missing.png"))
+    assert proc.returncode == 2
+    assert "cannot read" in proc.stderr
+    bad = tmp_path / "garbage.png"
+    bad.write_bytes(b"not a png")
+    assert _run(str(bad)).returncode == 2
+    clipped = tmp_path / "clipped.png"
+    img = np.full((100, 100), 30, np.uint8)
+    img[0:50, 20:60] = 220
+    cv2.imwrite(str(clipped), img)
+    proc = _run(str(clipped))
+    assert proc.returncode == 2
+    assert "clipped by the image edge" in proc.stderr
+    proc = _run(str(clipped), "--finger-width", "-3")
+    assert proc.returncode == 2
+    assert "finger_width_px" in proc.stderr
