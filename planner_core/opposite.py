@@ -29,6 +29,13 @@ from planner_core.encoding import BACKGROUND, INTERIOR
 FloatArray = NDArray[np.float64]
 
 MIN_STEP_PX = 0.5
+# Samples 0.5 px apart are examined in blocks: 8 px first (the safe jump is small near the
+# boundary the ray starts from), then 4 px, growing for rays that run along the boundary.
+_BLOCK_LENGTHS_PX = (8.0, 4.0, 4.0, 4.0, 4.0, 4.0, 4.0, 4.0, 8.0, 8.0, 16.0, 32.0, 64.0)
+_BLOCKS = tuple(np.arange(1, 2 * n + 1, dtype=np.float64) * MIN_STEP_PX for n in _BLOCK_LENGTHS_PX)
+_MIN_BLOCK_PX = min(_BLOCK_LENGTHS_PX)
+_BACK_STEPS = MIN_STEP_PX * np.arange(1, 5, dtype=np.float64)
+_BISECTIONS = 4
 # Slack of a safe jump of 2*d_coarse: sqrt(2) for the coarse-to-fine bound (see DistanceMap)
 # plus sqrt(2) for the two samples' distances to their pixel centres.
 _SAFETY_PX = 2.0 * math.sqrt(2.0) + 1e-6
@@ -41,29 +48,30 @@ _BLOCK = np.ones((2, 2), np.uint8)
 
 @dataclass(frozen=True)
 class DistanceMap:
-    """What the opposite-point search looks up: the part mask and a distance lower bound.
+    """What the opposite-point search looks up: for every pixel, how far a ray may safely jump.
 
-    ``coarse`` is a lower bound of the Euclidean distance transform of the 2x2-block minimum of
-    the mask (a coarse pixel is inside only when its four pixels are). For a pixel ``P`` in
-    coarse pixel ``L`` and any outside pixel ``o`` (which lies in an outside coarse pixel),
-    ``|P - o| >= 2 * coarse[L] - sqrt(2)``: each pixel centre is within sqrt(2)/2 px of its
-    coarse centre.
+    The distance lower bound comes from a 2x-coarser grid (a quarter of the work): the
+    Euclidean distance transform of the 2x2-block minimum of the mask (a coarse pixel is inside
+    only when its four pixels are). For a pixel ``P`` in coarse pixel ``L`` and any outside
+    pixel ``o`` (which lies in an outside coarse pixel), ``|P - o| >= 2 * d(L) - sqrt(2)``: each
+    pixel centre is within sqrt(2)/2 px of its coarse centre. A jump of ``s`` from a sample
+    whose pixel is ``P`` meets only pixels within ``s + sqrt(2)`` of ``P``, hence the safe jump
+    ``2 * d(L) - 2*sqrt(2)``.
 
     Attributes
     ----------
-    inside : numpy.ndarray
-        HxW uint8, 1 on the part.
-    coarse : numpy.ndarray
-        (ceil(H/2), ceil(W/2)) float32 lower bounds of the distances, in coarse pixels.
+    step : numpy.ndarray
+        HxW float32: the safe jump (px, >= 0) from each part pixel, and -1 on every pixel
+        outside the part.
     """
 
-    inside: NDArray[np.uint8]
-    coarse: NDArray[np.float32]
+    step: NDArray[np.float32]
 
 
 def inside_distance(mask: NDArray[np.uint8]) -> DistanceMap:
     """Build the :class:`DistanceMap` of a part mask (HxW uint8, nonzero on the part)."""
     inside = (mask != 0).astype(np.uint8)
+    h, w = inside.shape
     # 2x2 block minimum: erode with a 2x2 kernel anchored top-left, keep every other pixel.
     # (Outside the array counts as outside, so an odd last row or column is handled too.)
     blocks = cv2.erode(
@@ -73,8 +81,22 @@ def inside_distance(mask: NDArray[np.uint8]) -> DistanceMap:
     # bits between calls, which would break bit-for-bit replay) and fast; it overestimates the
     # Euclidean distance by at most CHAMFER5_MAX_RATIO, which we divide out.
     chamfer = cv2.distanceTransform(np.ascontiguousarray(blocks), cv2.DIST_L2, 5)
-    coarse = (chamfer * np.float32(1.0 / CHAMFER5_MAX_RATIO)).astype(np.float32)
-    return DistanceMap(inside, coarse)
+    coarse = chamfer * np.float32(2.0 / CHAMFER5_MAX_RATIO) - np.float32(_SAFETY_PX)
+    fine = cv2.resize(
+        coarse, (2 * coarse.shape[1], 2 * coarse.shape[0]), interpolation=cv2.INTER_NEAREST
+    )[:h, :w]
+    step = np.where(inside != 0, np.maximum(fine, np.float32(0.0)), np.float32(-1.0))
+    return DistanceMap(step)
+
+
+def _flat(x: FloatArray, y: FloatArray, w: int) -> NDArray[np.int64]:
+    """Flat index of the nearest pixel of each point (row-major, row length ``w``).
+
+    Points off the array give wrong or clipped indices; the search reads such samples only
+    after a ray's true exit (every sample before it is on the part), so they never matter.
+    """
+    flat: NDArray[np.int64] = np.rint(y).astype(np.int64) * w + np.rint(x).astype(np.int64)
+    return flat
 
 
 def _lookup(image: NDArray[np.generic], x: FloatArray, y: FloatArray, fill: float) -> FloatArray:
@@ -132,30 +154,100 @@ def first_exit(
     Returns
     -------
     numpy.ndarray
-        (N,) float64 ``t`` of the first outside sample (the last step is always 0.5 px), or
+        (N,) float64 ``t`` of the first outside sample (always 0.5 px after an inside one), or
         ``inf`` when none lies within ``max_t_px``.
     """
-    h, w = dmap.inside.shape
-    wc = dmap.coarse.shape[1]
-    inside = dmap.inside.ravel()
-    coarse = dmap.coarse.ravel()
-    n = x.size
-    t_exit = np.full(n, np.inf)
-    t = np.full(n, MIN_STEP_PX)
-    active = np.arange(n)
-    # Each pass either advances a ray by >= 0.5 px or retires it, so this bound is never hit
-    # before max_t_px; it only guards against a bug turning into a hang.
-    for _ in range(int(2 * max_t_px / MIN_STEP_PX) + 4):
-        if active.size == 0:
+    w = dmap.step.shape[1]
+    step = dmap.step.ravel()
+    t_exit = np.full(x.size, np.inf)
+    # State of the rays still searching, compacted as they finish. Every pass jumps each ray as
+    # far as is safe from its current (inside) sample, then examines the next block of 0.5 px
+    # samples: the first outside one is the exit, else the ray moves to the block's end.
+    idx = np.arange(x.size)
+    t = np.zeros(x.size)
+    px, py, ux, uy = x.copy(), y.copy(), dx, dy
+    for it in range(int(max_t_px / _MIN_BLOCK_PX) + 2):
+        if idx.size == 0:
             break
-        ta = t[active]
-        # Clipping keeps a malformed call (no margin) in bounds; with a margin it never acts.
-        ix = np.clip(np.rint(x[active] + ta * dx[active]).astype(np.int64), 0, w - 1)
-        iy = np.clip(np.rint(y[active] + ta * dy[active]).astype(np.int64), 0, h - 1)
-        out = inside[iy * w + ix] == 0
-        t_exit[active[out]] = ta[out]
-        d = coarse[(iy >> 1) * wc + (ix >> 1)]
-        t_next = ta + np.maximum(2.0 * d - _SAFETY_PX, MIN_STEP_PX)
-        t[active] = t_next
-        active = active[~out & (t_next <= max_t_px)]
+        if it:  # the origin is on the boundary: no jump from there
+            jump = np.take(step, _flat(px, py, w), mode="clip")
+            t += jump
+            px += jump * ux
+            py += jump * uy
+        # A ray still going after a few passes runs along the boundary; ever longer blocks
+        # finish such rays in few passes.
+        steps = _BLOCKS[min(it, len(_BLOCKS) - 1)]
+        bx = px[:, None] + steps * ux[:, None]
+        by = py[:, None] + steps * uy[:, None]
+        out = np.take(step, _flat(bx, by, w), mode="clip") < 0
+        hit = out.any(axis=1)
+        last = float(steps[-1])
+        if hit.any():
+            t_exit[idx[hit]] = t[hit] + steps[np.argmax(out[hit], axis=1)]
+        t += last
+        keep = ~hit & (t <= max_t_px)
+        if not keep.all():
+            idx, t, ux, uy = idx[keep], t[keep], ux[keep], uy[keep]
+            px, py = px[keep] + last * ux, py[keep] + last * uy
+        else:
+            px += last * ux
+            py += last * uy
+    t_exit[t_exit > max_t_px] = np.inf
     return t_exit
+
+
+def edge_crossing(
+    dmap: DistanceMap,
+    x: FloatArray,
+    y: FloatArray,
+    dx: FloatArray,
+    dy: FloatArray,
+    t_in: FloatArray,
+    t_out: FloatArray,
+) -> FloatArray:
+    """Where each ray crosses the part's pixel edge between an inside and an outside sample.
+
+    Bisects ``[t_in, t_out]`` (``t_in`` on the part, ``t_out`` off it) with nearest-pixel
+    lookups, so the crossing of the boundary between the last inside pixel square and the first
+    outside one is located to 1/16 of the bracket (1/32 px for a 0.5 px bracket).
+
+    Parameters
+    ----------
+    dmap : DistanceMap
+    x, y, dx, dy : numpy.ndarray
+        (N,) float64 ray origins and unit directions.
+    t_in, t_out : numpy.ndarray
+        (N,) float64 bracket along each ray.
+
+    Returns
+    -------
+    numpy.ndarray
+        (N,) float64 ``t`` of the crossing (the middle of the final bracket).
+    """
+    w = dmap.step.shape[1]
+    step = dmap.step.ravel()
+    lo, hi = t_in.copy(), t_out.copy()
+    for _ in range(_BISECTIONS):
+        mid = 0.5 * (lo + hi)
+        inside = np.take(step, _flat(x + mid * dx, y + mid * dy, w), mode="clip") >= 0
+        lo = np.where(inside, mid, lo)
+        hi = np.where(inside, hi, mid)
+    crossing: FloatArray = 0.5 * (lo + hi)
+    return crossing
+
+
+def first_exit_back(
+    dmap: DistanceMap, x: FloatArray, y: FloatArray, dx: FloatArray, dy: FloatArray
+) -> FloatArray:
+    """Distance from boundary pixels back along ``-(dx, dy)`` to their first outside sample.
+
+    Looks 0.5, 1.0, ..., 2.0 px out; ``nan`` where none of those is outside (the normal does
+    not point out of the part there).
+    """
+    w = dmap.step.shape[1]
+    steps = _BACK_STEPS
+    bx = x[:, None] - steps * dx[:, None]
+    by = y[:, None] - steps * dy[:, None]
+    out = np.take(dmap.step.ravel(), _flat(bx, by, w), mode="clip") < 0
+    t: FloatArray = np.where(out.any(axis=1), steps[np.argmax(out, axis=1)], np.nan)
+    return t

@@ -15,7 +15,14 @@ from planner_core.encoding import BACKGROUND, INTERIOR, code_to_theta, encode_pa
 from planner_core.errors import InvalidConfigError
 from planner_core.features import OrientationTables, axial_difference, axis_offset, cost
 from planner_core.image import as_grey
-from planner_core.opposite import DistanceMap, first_exit, inside_distance, inward_sign
+from planner_core.opposite import (
+    DistanceMap,
+    edge_crossing,
+    first_exit,
+    first_exit_back,
+    inside_distance,
+    inward_sign,
+)
 from planner_core.quadtree import Root, Windows, expand
 from planner_core.result import (
     Grasp,
@@ -40,9 +47,6 @@ from planner_core.trace import (
 
 FloatArray = NDArray[np.float64]
 
-# Margin of background around each part's crop: the mask blur and the 8-neighbour boundary
-# need a couple of pixels outside the part.
-_CROP_PAD_PX = 4
 # Opposite points closer than this along the ray mean a sliver thinner than a pixel.
 _MIN_THICKNESS_PX = 1.0
 
@@ -95,26 +99,42 @@ def _score(
     nx, ny = sign * np.cos(theta1), sign * np.sin(theta1)
 
     t_exit = np.full(n, np.nan)
-    clear = sign != 0
-    t_exit[clear] = first_exit(
-        ctx.dist, cx[clear], cy[clear], nx[clear], ny[clear], max_t_px=ctx.max_t_px
-    )
+    t_back = np.full(n, np.nan)
+    clear = np.flatnonzero(sign != 0)
+    args = (ctx.dist, cx[clear], cy[clear], nx[clear], ny[clear])
+    t_exit[clear] = first_exit(*args, max_t_px=ctx.max_t_px)
+    t_back[clear] = first_exit_back(*args)
     # The last inside sample is 0.5 px before the exit; its pixel is a boundary pixel (it is an
     # 8-neighbour of the outside pixel), whose code is the opposite normal.
     t_in = t_exit - 0.5
-    found = np.isfinite(t_exit) & (t_exit > _MIN_THICKNESS_PX)
+    found = np.isfinite(t_exit) & (t_exit > _MIN_THICKNESS_PX) & np.isfinite(t_back)
     qx = np.where(found, np.rint(cx + np.nan_to_num(t_in) * nx), 0).astype(np.int64)
     qy = np.where(found, np.rint(cy + np.nan_to_num(t_in) * ny), 0).astype(np.int64)
     code2 = ctx.encoded[qy, qx]
     found &= (code2 != BACKGROUND) & (code2 != INTERIOR)
     theta2 = np.where(found, code_to_theta(code2), np.nan)
 
-    # Contacts sit on the edge: half a pixel out from the boundary pixel, and midway between the
-    # last inside and the first outside sample on the far side.
-    p1 = np.stack([cx - 0.5 * nx, cy - 0.5 * ny], axis=1)
-    t2 = np.where(found, t_exit - 0.25, np.nan)
+    # Contacts sit on the part's pixel edge: where the axis crosses out of the part behind the
+    # first contact and beyond the opposite one, each found by bisection (both in one batch).
+    f = np.flatnonzero(found)
+    k = f.size
+    crossing = edge_crossing(
+        ctx.dist,
+        np.tile(cx[f], 2),
+        np.tile(cy[f], 2),
+        np.concatenate([-nx[f], nx[f]]),
+        np.concatenate([-ny[f], ny[f]]),
+        np.concatenate([t_back[f], t_exit[f]]) - 0.5,
+        np.concatenate([t_back[f], t_exit[f]]),
+    )
+    t1 = np.full(n, np.nan)
+    t2 = np.full(n, np.nan)
+    t1[f], t2[f] = crossing[:k], crossing[k:]
+    p1 = np.stack(
+        [cx - np.nan_to_num(t1, nan=0.5) * nx, cy - np.nan_to_num(t1, nan=0.5) * ny], axis=1
+    )
     p2 = np.stack([cx + t2 * nx, cy + t2 * ny], axis=1)
-    width = t2 + 0.5
+    width = t1 + t2
 
     half = max(round(windows.size_px), config.curvature_window_px) // 2
     spread1 = ctx.tables.spread(samples.x, samples.y, half)
@@ -147,7 +167,7 @@ def _score(
 
 def _context(region: PartRegion, config: PlannerConfig) -> _PartContext:
     """Crop, encode and tabulate one part."""
-    mask, origin = region.mask(_CROP_PAD_PX)
+    mask, origin = region.mask, region.origin_xy
     boundary = encode_part(mask, normal_sigma_px=config.normal_sigma_px)
     x, y, w, h = region.bbox
     ox, oy = origin

@@ -28,6 +28,11 @@ _FIT_ITERATIONS = 3
 _RESIDUAL_OFFSET = 32.0
 
 
+# Background margin around each part's mask crop: the boundary encoding's blur and its
+# 8-neighbour test, and the opposite search's exit, need a few pixels outside the part.
+CROP_PAD_PX = 4
+
+
 @dataclass(frozen=True)
 class PartRegion:
     """One segmented part (holes filled), in full-image pixel coordinates.
@@ -44,6 +49,10 @@ class PartRegion:
         Number of pixels of the filled part.
     centroid_xy : tuple of float
         Centre of area (x, y) of the filled part.
+    mask : numpy.ndarray
+        (h + 2*CROP_PAD_PX, w + 2*CROP_PAD_PX) uint8, 1 on this part alone (holes filled).
+    origin_xy : tuple of int
+        Image coordinates of ``mask``'s top-left pixel.
     """
 
     index: int
@@ -51,17 +60,8 @@ class PartRegion:
     bbox: tuple[int, int, int, int]
     area_px: float
     centroid_xy: tuple[float, float]
-
-    def mask(self, pad_px: int) -> tuple[NDArray[np.uint8], tuple[int, int]]:
-        """Filled 0/1 mask of this part alone, cropped to its bbox grown by ``pad_px``.
-
-        Returns the (h+2*pad, w+2*pad) uint8 crop and its origin (x0, y0) in the image.
-        """
-        x, y, w, h = self.bbox
-        x0, y0 = x - pad_px, y - pad_px
-        crop = np.zeros((h + 2 * pad_px, w + 2 * pad_px), np.uint8)
-        cv2.drawContours(crop, [self.contour], -1, 1, thickness=cv2.FILLED, offset=(-x0, -y0))
-        return crop, (x0, y0)
+    mask: NDArray[np.uint8]
+    origin_xy: tuple[int, int]
 
 
 @dataclass(frozen=True)
@@ -94,6 +94,12 @@ def _otsu(values: NDArray[np.uint8]) -> float:
     flat = np.ascontiguousarray(values.reshape(1, -1))
     t, _ = cv2.threshold(flat, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
     return float(t)
+
+
+def _median_u8(values: NDArray[np.uint8]) -> float:
+    """Median of uint8 values through their histogram (np.median sorts: ~10x slower here)."""
+    cdf = np.cumsum(np.bincount(values.ravel(), minlength=256))
+    return float(np.searchsorted(cdf, (cdf[-1] + 1) // 2))
 
 
 def _border(grey: NDArray[np.uint8]) -> NDArray[np.uint8]:
@@ -154,9 +160,8 @@ def _threshold_surface(
     # the midpoint of the class medians. Otsu's own value drifts towards the larger class and
     # would grow or shrink parts by up to a pixel.
     if background.any() and not background.all():
-        lo = float(np.median(residual[background]))
-        hi = float(np.median(residual[~background]))
-        threshold = 0.5 * (lo + hi)
+        levels = residual.astype(np.uint8)
+        threshold = 0.5 * (_median_u8(levels[background]) + _median_u8(levels[~background]))
     out: NDArray[np.float64] = (surface + sign * (threshold - _RESIDUAL_OFFSET)).reshape(sh, sw)
     return out, _contrast(residual, threshold)
 
@@ -170,12 +175,14 @@ def _foreground(
         k = 2 * math.ceil(2.0 * config.smoothing_sigma_px) + 1
         grey = _u8(cv2.GaussianBlur(grey, (k, k), config.smoothing_sigma_px))
     h, w = grey.shape
-    f = max(1.0, max(h, w) / _FIT_SIDE_PX)
+    # An integer factor over a crop that is a multiple of it: OpenCV's INTER_AREA is 4x faster
+    # on exact integer ratios, and the few dropped edge pixels do not matter to the fit.
+    f = min(math.ceil(max(h, w) / _FIT_SIDE_PX), min(h, w) // 2)
     small = _u8(
-        cv2.resize(grey, (max(2, round(w / f)), max(2, round(h / f))), interpolation=cv2.INTER_AREA)
+        cv2.resize(grey[: h // f * f, : w // f * f], (w // f, h // f), interpolation=cv2.INTER_AREA)
     )
     t = _otsu(small)
-    bright = bool(np.median(_border(grey)) < t)
+    bright = _median_u8(_border(grey)) < t
     cmp = cv2.CMP_GT if bright else cv2.CMP_LT
     if (
         config.segmentation != "background"
@@ -203,9 +210,13 @@ def _foreground(
     )
     if contrast < config.min_contrast:
         return None, bright
+    sh, sw = small.shape
     threshold = cv2.resize(
-        np.clip(np.rint(surface), 0, 255).astype(np.uint8), (w, h), interpolation=cv2.INTER_LINEAR
+        np.clip(np.rint(surface), 0, 255).astype(np.uint8),
+        (sw * f, sh * f),
+        interpolation=cv2.INTER_LINEAR,
     )
+    threshold = cv2.copyMakeBorder(threshold, 0, h - sh * f, 0, w - sw * f, cv2.BORDER_REPLICATE)
     return _u8(cv2.compare(grey, threshold, cmp)), bright
 
 
@@ -248,18 +259,24 @@ def segment(grey: NDArray[np.uint8], config: PlannerConfig) -> Segmentation:
     cv2.drawContours(obstacles, kept, -1, 1, thickness=cv2.FILLED)
     regions.sort(key=lambda r: r[0])
     parts: list[PartRegion] = []
+    pad = CROP_PAD_PX
     for _, contour, bbox, clipped in regions:
         x, y, bw, bh = bbox
-        crop = np.zeros((bh, bw), np.uint8)
-        cv2.drawContours(crop, [contour], -1, 1, thickness=cv2.FILLED, offset=(-x, -y))
-        m = cv2.moments(crop, binaryImage=True)
-        area = float(m["m00"])
+        crop = np.zeros((bh + 2 * pad, bw + 2 * pad), np.uint8)
+        cv2.drawContours(crop, [contour], -1, 1, thickness=cv2.FILLED, offset=(pad - x, pad - y))
+        cols = crop.sum(axis=0, dtype=np.int64)
+        rows = crop.sum(axis=1, dtype=np.int64)
+        area = float(cols.sum())
         if area < config.min_part_area_px:
             continue
         if clipped and config.on_clipped_part == "error":
             raise PartClippedError(bbox, (h, w))
         if clipped:
             continue
-        centroid = (x + m["m10"] / area, y + m["m01"] / area)
-        parts.append(PartRegion(len(parts), contour, bbox, area, centroid))
+        origin = (x - pad, y - pad)
+        centroid = (
+            origin[0] + float(cols @ np.arange(cols.size)) / area,
+            origin[1] + float(rows @ np.arange(rows.size)) / area,
+        )
+        parts.append(PartRegion(len(parts), contour, bbox, area, centroid, crop, origin))
     return Segmentation(obstacles=obstacles, parts=tuple(parts), bright_parts=bright)

@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 
 from planner_core.encoding import encode_boundary
-from planner_core.opposite import CHAMFER5_MAX_RATIO, first_exit, inside_distance, inward_sign
+from planner_core.opposite import (
+    CHAMFER5_MAX_RATIO,
+    edge_crossing,
+    first_exit,
+    inside_distance,
+    inward_sign,
+)
 
 
 def _march(mask: np.ndarray, x: float, y: float, dx: float, dy: float, step: float) -> float:
@@ -124,12 +130,29 @@ def test_distance_map_is_a_lower_bound_of_the_euclidean_distance() -> None:
     yy, xx = np.mgrid[0:301, 0:301]
     euclid = np.hypot(xx - 150, yy - 150)
     assert (chamfer <= CHAMFER5_MAX_RATIO * euclid + 1e-4).all()
-    # And the coarse map bounds the true distance of every pixel of a real mask.
+    # And every safe jump of a real mask keeps all pixels it can meet on the part: a jump of
+    # s from pixel P meets pixels within s + sqrt(2) of P.
     rng = np.random.default_rng(5)
     mask = (cv2.GaussianBlur(rng.random((160, 181)), (0, 0), 5) > 0.5).astype(np.uint8)
     mask[:2], mask[-2:], mask[:, :2], mask[:, -2:] = 0, 0, 0, 0
     exact = cv2.distanceTransform(mask, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    step = inside_distance(mask).step
+    assert (step[mask == 0] == -1).all()
+    assert (step[mask == 1] >= 0).all()
+    jumps = step > 0
+    assert (step[jumps] + math.sqrt(2.0) < exact[jumps]).all()
+    assert step.max() > 10  # and it is not trivially zero
+
+
+def test_edge_crossing_finds_the_pixel_edge() -> None:
+    mask = np.zeros((60, 60), np.uint8)
+    mask[10:50, 10:50] = 1  # pixel squares cover x in [9.5, 49.5]
     dmap = inside_distance(mask)
-    ys, xs = np.nonzero(mask)
-    bound = 2.0 * dmap.coarse[ys >> 1, xs >> 1] - math.sqrt(2.0)
-    assert (bound <= exact[ys, xs] + 1e-4).all()
+    ang = np.radians([0.0, 20.0, 45.0])
+    x = np.full(3, 30.0)
+    y = np.full(3, 30.0)
+    dx, dy = np.cos(ang), np.sin(ang)
+    t_out = first_exit(dmap, x, y, dx, dy, max_t_px=100)
+    t = edge_crossing(dmap, x, y, dx, dy, t_out - 0.5, t_out)
+    # The ray leaves through the right face x = 49.5 (for 45 deg, the corner (49.5, 49.5)).
+    np.testing.assert_allclose(t, 19.5 / np.cos(ang), atol=0.04)
