@@ -10,7 +10,12 @@ quantisation at the contact itself, as in the paper.
 
 from __future__ import annotations
 
+import functools
 import math
+from dataclasses import dataclass
+from typing import cast
+
+import cv2
 
 import numpy as np
 from numpy.typing import NDArray
@@ -20,6 +25,7 @@ from planner_core.config import Gripper
 FloatArray = NDArray[np.float64]
 
 
+@functools.lru_cache(maxsize=32)
 def finger_offsets(gripper: Gripper) -> tuple[FloatArray, FloatArray]:
     """Sample offsets (along, across) in px covering one finger rectangle, pixel-centre spaced."""
     nu = max(1, math.ceil(gripper.finger_thickness_px))
@@ -27,7 +33,38 @@ def finger_offsets(gripper: Gripper) -> tuple[FloatArray, FloatArray]:
     u = (np.arange(nu) + 0.5) * (gripper.finger_thickness_px / nu)
     v = ((np.arange(nv) + 0.5) / nv - 0.5) * gripper.finger_width_px
     uu, vv = np.meshgrid(u, v, indexing="ij")
-    return uu.ravel(), vv.ravel()
+    out = (uu.ravel(), vv.ravel())
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
+def finger_reach_px(gripper: Gripper) -> int:
+    """Farthest a finger sample lies from its contact, rounded up, plus a pixel of rounding."""
+    return math.ceil(math.hypot(gripper.finger_thickness_px, gripper.finger_width_px / 2)) + 1
+
+
+@dataclass(frozen=True)
+class ObstacleMap:
+    """The obstacle mask with a free margin as wide as a finger's reach, so that finger samples
+    around any contact in the image need no bounds checks (outside the image is free).
+
+    Attributes
+    ----------
+    padded : numpy.ndarray
+        (H + 2*pad, W + 2*pad) uint8, nonzero where any part lies.
+    pad : int
+    """
+
+    padded: NDArray[np.uint8]
+    pad: int
+
+    @staticmethod
+    def of(obstacles: NDArray[np.uint8], gripper: Gripper) -> ObstacleMap:
+        """Pad an HxW obstacle mask for ``gripper``."""
+        pad = finger_reach_px(gripper)
+        padded = cv2.copyMakeBorder(obstacles, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
+        return ObstacleMap(cast(NDArray[np.uint8], padded), pad)
 
 
 def finger_corners(
@@ -53,7 +90,7 @@ def finger_corners(
 
 
 def finger_hits(
-    obstacles: NDArray[np.uint8],
+    obstacles: ObstacleMap,
     cx: FloatArray,
     cy: FloatArray,
     ox: FloatArray,
@@ -64,10 +101,10 @@ def finger_hits(
 
     Parameters
     ----------
-    obstacles : numpy.ndarray
-        HxW uint8, nonzero where any part lies (image coordinates). Outside it is free.
+    obstacles : ObstacleMap
+        Where any part lies (image coordinates), padded for ``gripper``.
     cx, cy : numpy.ndarray
-        (N,) float64 contact points (inner-face centres), px.
+        (N,) float64 contact points (inner-face centres), px, within the image.
     ox, oy : numpy.ndarray
         (N,) float64 unit axis direction pointing away from the jaw gap.
     gripper : Gripper
@@ -78,14 +115,12 @@ def finger_hits(
         (N,) int64 counts of finger samples that fall on obstacle pixels.
     """
     u, v = finger_offsets(gripper)
-    # Sample = contact + u*outward + v*perp, with perp = (-oy, ox).
-    sx = cx[:, None] + u[None, :] * ox[:, None] - v[None, :] * oy[:, None]
-    sy = cy[:, None] + u[None, :] * oy[:, None] + v[None, :] * ox[:, None]
-    h, w = obstacles.shape
-    ix = np.rint(sx).astype(np.int64)
-    iy = np.rint(sy).astype(np.int64)
-    ok = (ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)
-    hit = np.zeros(ix.shape, bool)
-    hit[ok] = obstacles[iy[ok], ix[ok]] != 0
+    pad = obstacles.pad
+    w = obstacles.padded.shape[1]
+    # Sample = contact + u*outward + v*perp, with perp = (-oy, ox), in padded coordinates.
+    sx = (cx + pad)[:, None] + u[None, :] * ox[:, None] - v[None, :] * oy[:, None]
+    sy = (cy + pad)[:, None] + u[None, :] * oy[:, None] + v[None, :] * ox[:, None]
+    flat = np.rint(sy).astype(np.int64) * w + np.rint(sx).astype(np.int64)
+    hit = np.take(obstacles.padded, flat, mode="clip") != 0
     counts: NDArray[np.int64] = hit.sum(axis=1)
     return counts

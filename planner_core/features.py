@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from planner_core.config import PlannerConfig
 from planner_core.encoding import BoundaryImage, code_to_theta
-from planner_core.quadtree import IntArray, box_sum, summed_area
+from planner_core.quadtree import IntArray, summed_area
 
 FloatArray = NDArray[np.float64]
 
@@ -27,37 +27,48 @@ FloatArray = NDArray[np.float64]
 class OrientationTables:
     """Summed-area tables of the boundary orientation histogram's circular moments.
 
-    They hold, per pixel, the boundary indicator and cos/sin of twice the normal angle, so the
-    orientation histogram statistics of any box are four lookups (the paper reuses the window
-    histogram for the curvature; these tables are its sufficient statistics).
+    Per pixel: the boundary indicator and cos/sin of twice the normal angle, so the orientation
+    statistics of any box are four lookups (the paper reuses the window histogram for the
+    curvature; these tables are its sufficient statistics).
+
+    Attributes
+    ----------
+    table : numpy.ndarray
+        (H+1, W+1, 3) float32 summed areas of (indicator, cos 2theta, sin 2theta).
     """
 
-    count: NDArray[np.float32]
-    cos2: NDArray[np.float32]
-    sin2: NDArray[np.float32]
+    table: NDArray[np.float32]
+
+    @property
+    def count(self) -> NDArray[np.float32]:
+        """(H+1, W+1) summed-area table of the boundary indicator."""
+        return self.table[:, :, 0]
 
     @staticmethod
     def of(boundary: BoundaryImage) -> OrientationTables:
         """Build the tables for an encoded boundary image."""
         shape = boundary.encoded.shape
-        count = np.zeros(shape, np.float32)
-        cos2 = np.zeros(shape, np.float32)
-        sin2 = np.zeros(shape, np.float32)
         theta2 = 2.0 * code_to_theta(boundary.codes)
-        count[boundary.ys, boundary.xs] = 1.0
-        cos2[boundary.ys, boundary.xs] = np.cos(theta2)
-        sin2[boundary.ys, boundary.xs] = np.sin(theta2)
-        return OrientationTables(summed_area(count), summed_area(cos2), summed_area(sin2))
+        planes = []
+        for values in (np.ones_like(theta2), np.cos(theta2), np.sin(theta2)):
+            plane = np.zeros(shape, np.float32)
+            plane[boundary.ys, boundary.xs] = values
+            planes.append(summed_area(plane))
+        # Three single-channel integrals and one stack beat a 3-channel integral by ~2x; the
+        # stack makes each box lookup one gather for all three moments.
+        return OrientationTables(np.dstack(planes))
 
     def spread(self, cx: IntArray, cy: IntArray, half: int) -> FloatArray:
         """Circular std (rad) of normal orientation in boxes of half-side ``half`` at (cx, cy)."""
-        h, w = self.count.shape[0] - 1, self.count.shape[1] - 1
-        x0, x1 = np.clip(cx - half, 0, w), np.clip(cx + half + 1, 0, w)
-        y0, y1 = np.clip(cy - half, 0, h), np.clip(cy + half + 1, 0, h)
-        n = box_sum(self.count, x0, y0, x1, y1)
-        c = box_sum(self.cos2, x0, y0, x1, y1)
-        s = box_sum(self.sin2, x0, y0, x1, y1)
-        r = np.clip(np.hypot(c, s).astype(np.float64) / np.maximum(n, 1.0), 1e-12, 1.0)
+        h, w = self.table.shape[0] - 1, self.table.shape[1] - 1
+        x0 = np.maximum(cx - half, 0)
+        x1 = np.minimum(cx + half + 1, w)
+        y0 = np.maximum(cy - half, 0)
+        y1 = np.minimum(cy + half + 1, h)
+        t = self.table
+        box = (t[y1, x1] - t[y0, x1] - t[y1, x0] + t[y0, x0]).astype(np.float64)
+        n, c, s = box[:, 0], box[:, 1], box[:, 2]
+        r = np.minimum(np.maximum(np.hypot(c, s) / np.maximum(n, 1.0), 1e-12), 1.0)
         # Std of the doubled angle is sqrt(-2 ln R); halve it back to the normal's angle.
         spread: FloatArray = 0.5 * np.sqrt(-2.0 * np.log(r))
         return spread

@@ -44,6 +44,9 @@ _PROBE_PX = 1.5
 # distance (measured: 1.0192); tests/planner_core/test_opposite.py checks it.
 CHAMFER5_MAX_RATIO = 1.02
 _BLOCK = np.ones((2, 2), np.uint8)
+# How far inside an encoded value is: background 0, boundary codes 1, interior 2.
+_INSIDENESS = np.ones(256, np.int8)
+_INSIDENESS[BACKGROUND], _INSIDENESS[INTERIOR] = 0, 2
 
 
 @dataclass(frozen=True)
@@ -99,17 +102,6 @@ def _flat(x: FloatArray, y: FloatArray, w: int) -> NDArray[np.int64]:
     return flat
 
 
-def _lookup(image: NDArray[np.generic], x: FloatArray, y: FloatArray, fill: float) -> FloatArray:
-    """image[round(y), round(x)] as float64, ``fill`` outside the array."""
-    h, w = image.shape
-    ix = np.rint(x).astype(np.int64)
-    iy = np.rint(y).astype(np.int64)
-    ok = (ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)
-    out = np.full(x.shape, fill, np.float64)
-    out[ok] = image[iy[ok], ix[ok]]
-    return out
-
-
 def inward_sign(
     encoded: NDArray[np.uint8], x: FloatArray, y: FloatArray, nx: FloatArray, ny: FloatArray
 ) -> NDArray[np.int8]:
@@ -117,15 +109,18 @@ def inward_sign(
 
     The orientation is stored mod pi; the inward side is the one whose probe 1.5 px away is
     more inside (interior > boundary > background). Equal probes (a one-pixel spur, a corner
-    the normal does not resolve) give 0: no opposite point is sought there.
+    the normal does not resolve) give 0: no opposite point is sought there. Probes off the
+    array count as background.
     """
-
-    def score(v: FloatArray) -> FloatArray:
-        return np.where(v == INTERIOR, 2.0, np.where(v == BACKGROUND, 0.0, 1.0))
-
-    fwd = score(_lookup(encoded, x + _PROBE_PX * nx, y + _PROBE_PX * ny, BACKGROUND))
-    back = score(_lookup(encoded, x - _PROBE_PX * nx, y - _PROBE_PX * ny, BACKGROUND))
-    return np.sign(fwd - back).astype(np.int8)
+    h, w = encoded.shape
+    px = np.concatenate([x + _PROBE_PX * nx, x - _PROBE_PX * nx])
+    py = np.concatenate([y + _PROBE_PX * ny, y - _PROBE_PX * ny])
+    ix, iy = np.rint(px).astype(np.int64), np.rint(py).astype(np.int64)
+    off = (ix < 0) | (ix >= w) | (iy < 0) | (iy >= h)
+    score = np.take(_INSIDENESS, np.take(encoded, iy * w + ix, mode="clip"))
+    score[off] = 0
+    k = x.size
+    return np.sign(score[:k] - score[k:]).astype(np.int8)
 
 
 def first_exit(

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from planner_core.collision import finger_hits
+from planner_core.collision import ObstacleMap, finger_hits
 from planner_core.config import Gripper, PlannerConfig
 from planner_core.encoding import BACKGROUND, INTERIOR, code_to_theta, encode_part
 from planner_core.errors import InvalidConfigError
@@ -86,7 +86,7 @@ def _score(
     ctx: _PartContext,
     samples: Samples,
     windows: Windows,
-    obstacles: NDArray[np.uint8],
+    obstacles: ObstacleMap,
     gripper: Gripper,
     config: PlannerConfig,
 ) -> _Scored:
@@ -98,71 +98,78 @@ def _score(
     sign = inward_sign(ctx.encoded, cx, cy, np.cos(theta1), np.sin(theta1)).astype(np.float64)
     nx, ny = sign * np.cos(theta1), sign * np.sin(theta1)
 
-    t_exit = np.full(n, np.nan)
-    t_back = np.full(n, np.nan)
-    clear = np.flatnonzero(sign != 0)
-    args = (ctx.dist, cx[clear], cy[clear], nx[clear], ny[clear])
-    t_exit[clear] = first_exit(*args, max_t_px=ctx.max_t_px)
-    t_back[clear] = first_exit_back(*args)
+    # Work on the candidates with a clear inward side, then on those with an opposite point
+    # ("f"), in compact arrays; the full (N,) outputs are NaN elsewhere.
+    c = np.flatnonzero(sign != 0)
+    cxc, cyc, nxc, nyc = cx[c], cy[c], nx[c], ny[c]
+    t_exit = first_exit(ctx.dist, cxc, cyc, nxc, nyc, max_t_px=ctx.max_t_px)
+    t_back = first_exit_back(ctx.dist, cxc, cyc, nxc, nyc)
+    ok = np.isfinite(t_exit) & (t_exit > _MIN_THICKNESS_PX) & np.isfinite(t_back)
     # The last inside sample is 0.5 px before the exit; its pixel is a boundary pixel (it is an
     # 8-neighbour of the outside pixel), whose code is the opposite normal.
-    t_in = t_exit - 0.5
-    found = np.isfinite(t_exit) & (t_exit > _MIN_THICKNESS_PX) & np.isfinite(t_back)
-    qx = np.where(found, np.rint(cx + np.nan_to_num(t_in) * nx), 0).astype(np.int64)
-    qy = np.where(found, np.rint(cy + np.nan_to_num(t_in) * ny), 0).astype(np.int64)
+    t_in = np.where(ok, t_exit - 0.5, 0.0)
+    qx = np.rint(cxc + t_in * nxc).astype(np.int64)
+    qy = np.rint(cyc + t_in * nyc).astype(np.int64)
     code2 = ctx.encoded[qy, qx]
-    found &= (code2 != BACKGROUND) & (code2 != INTERIOR)
-    theta2 = np.where(found, code_to_theta(code2), np.nan)
-
+    ok &= (code2 != BACKGROUND) & (code2 != INTERIOR)
+    g = np.flatnonzero(ok)
+    f = c[g]
+    k = f.size
+    theta2f = code_to_theta(code2[g])
     # Contacts sit on the part's pixel edge: where the axis crosses out of the part behind the
     # first contact and beyond the opposite one, each found by bisection (both in one batch).
-    f = np.flatnonzero(found)
-    k = f.size
+    t_out = np.concatenate([t_back[g], t_exit[g]])
     crossing = edge_crossing(
-        ctx.dist,
-        np.tile(cx[f], 2),
-        np.tile(cy[f], 2),
-        np.concatenate([-nx[f], nx[f]]),
-        np.concatenate([-ny[f], ny[f]]),
-        np.concatenate([t_back[f], t_exit[f]]) - 0.5,
-        np.concatenate([t_back[f], t_exit[f]]),
+        ctx.dist, np.tile(cx[f], 2), np.tile(cy[f], 2),
+        np.concatenate([-nx[f], nx[f]]), np.concatenate([-ny[f], ny[f]]), t_out - 0.5, t_out,
     )
-    t1 = np.full(n, np.nan)
-    t2 = np.full(n, np.nan)
-    t1[f], t2[f] = crossing[:k], crossing[k:]
-    p1 = np.stack(
-        [cx - np.nan_to_num(t1, nan=0.5) * nx, cy - np.nan_to_num(t1, nan=0.5) * ny], axis=1
-    )
-    p2 = np.stack([cx + t2 * nx, cy + t2 * ny], axis=1)
-    width = t1 + t2
-
+    t1, t2 = crossing[:k], crossing[k:]
+    p1f = np.stack([cx[f] - t1 * nx[f], cy[f] - t1 * ny[f]], axis=1)
+    p2f = np.stack([cx[f] + t2 * nx[f], cy[f] + t2 * ny[f]], axis=1)
     half = max(round(windows.size_px), config.curvature_window_px) // 2
-    spread1 = ctx.tables.spread(samples.x, samples.y, half)
-    spread2 = ctx.tables.spread(qx, qy, half)
-    curvature = np.where(found, 0.5 * (spread1 + spread2), np.nan)
-    parallelism = axial_difference(theta1, theta2)
-    com = axis_offset(p1[:, 0], p1[:, 1], nx, ny, ctx.centroid) / ctx.radius_px
-    com = np.where(found, com, np.nan)
-    total = cost(curvature, parallelism, com, config)
+    spread = ctx.tables.spread(np.concatenate([samples.x[f], qx[g]]),
+                               np.concatenate([samples.y[f], qy[g]]), half)
+    curvature_f = 0.5 * (spread[:k] + spread[k:])
+    parallelism_f = axial_difference(theta1[f], theta2f)
+    com_f = axis_offset(p1f[:, 0], p1f[:, 1], nx[f], ny[f], ctx.centroid) / ctx.radius_px
+    cost_f = cost(curvature_f, parallelism_f, com_f, config)
+    width_f = t1 + t2
 
-    reason = np.full(n, Reason.ACCEPTED, np.uint8)
-    reason[~found] = Reason.NO_OPPOSITE
-    wide = found & (width > gripper.max_opening_px)
-    reason[wide] = Reason.WIDTH
-    costly = found & ~wide & (total > config.accept_cost)
-    reason[costly] = Reason.COST
-    check = np.flatnonzero(reason == Reason.ACCEPTED)
+    reason_f = np.full(k, Reason.ACCEPTED, np.uint8)
+    wide = width_f > gripper.max_opening_px
+    reason_f[wide] = Reason.WIDTH
+    reason_f[~wide & (cost_f > config.accept_cost)] = Reason.COST
+    check = np.flatnonzero(reason_f == Reason.ACCEPTED)
     if check.size:
+        # Both fingers of every candidate in one batch: finger 1 outward from p1, 2 from p2.
         ox, oy = ctx.origin
-        hits1 = finger_hits(
-            obstacles, p1[check, 0] + ox, p1[check, 1] + oy, -nx[check], -ny[check], gripper
-        )
-        hits2 = finger_hits(
-            obstacles, p2[check, 0] + ox, p2[check, 1] + oy, nx[check], ny[check], gripper
+        m = check.size
+        ux, uy = nx[f[check]], ny[f[check]]
+        hits = finger_hits(
+            obstacles,
+            np.concatenate([p1f[check, 0], p2f[check, 0]]) + ox,
+            np.concatenate([p1f[check, 1], p2f[check, 1]]) + oy,
+            np.concatenate([-ux, ux]),
+            np.concatenate([-uy, uy]),
+            gripper,
         )
         tol = config.collision_tolerance_px
-        reason[check[(hits1 > tol) | (hits2 > tol)]] = Reason.COLLISION
-    return _Scored(p1, p2, nx, ny, width, curvature, parallelism, com, total, reason)
+        reason_f[check[(hits[:m] > tol) | (hits[m:] > tol)]] = Reason.COLLISION
+
+    def full(values: FloatArray) -> FloatArray:
+        out = np.full(n, np.nan)
+        out[f] = values
+        return out
+
+    # Without an opposite point, p1 is drawn half a pixel out from its boundary pixel.
+    p1 = np.stack([cx - 0.5 * nx, cy - 0.5 * ny], axis=1)
+    p1[f] = p1f
+    p2 = np.full((n, 2), np.nan)
+    p2[f] = p2f
+    reason = np.full(n, Reason.NO_OPPOSITE, np.uint8)
+    reason[f] = reason_f
+    return _Scored(p1, p2, nx, ny, full(width_f), full(curvature_f), full(parallelism_f),
+                   full(com_f), full(cost_f), reason)
 
 
 def _context(region: PartRegion, config: PlannerConfig) -> _PartContext:
@@ -220,7 +227,7 @@ def _window_boxes(ctx: _PartContext, windows: Windows) -> FloatArray:
 
 def _plan_part(
     region: PartRegion,
-    obstacles: NDArray[np.uint8],
+    obstacles: ObstacleMap,
     gripper: Gripper,
     config: PlannerConfig,
     trace: TraceObserver | None,
@@ -366,7 +373,8 @@ def plan_grasp(
     grey = as_grey(image)
     seg = segment(grey, config)
     t1 = time.perf_counter()
-    parts = [_plan_part(r, seg.obstacles, gripper, config, trace) for r in seg.parts]
+    obstacles = ObstacleMap.of(seg.obstacles, gripper)
+    parts = [_plan_part(r, obstacles, gripper, config, trace) for r in seg.parts]
     parts.sort(key=lambda p: (p.grasp is None, p.grasp.cost if p.grasp else 0.0, p.index))
     best = parts[0].grasp if parts else None
     status: Status = "no_part" if not parts else ("ok" if best is not None else "no_grasp")

@@ -15,7 +15,6 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from planner_core.encoding import BACKGROUND, INTERIOR
 
 IntArray = NDArray[np.int64]
 
@@ -72,12 +71,6 @@ def box_sum(
     return table[y1, x1] - table[y0, x1] - table[y1, x0] + table[y0, x0]
 
 
-def boundary_indicator(encoded: NDArray[np.uint8]) -> NDArray[np.float32]:
-    """1.0 on boundary pixels (codes 1..254), else 0.0."""
-    out: NDArray[np.float32] = ((encoded != BACKGROUND) & (encoded != INTERIOR)).astype(np.float32)
-    return out
-
-
 def _bounds(
     ix: IntArray, iy: IntArray, level: int, root: Root, shape: tuple[int, int]
 ) -> tuple[IntArray, IntArray, IntArray, IntArray]:
@@ -103,7 +96,7 @@ def expand(
     root : Root
         The level-0 window.
     count_table : numpy.ndarray
-        Summed-area table of :func:`boundary_indicator`, (H+1)x(W+1).
+        Summed-area table of the boundary indicator (1 on codes 1..254), (H+1)x(W+1).
     shape : tuple of int
         (H, W) of the crop.
 

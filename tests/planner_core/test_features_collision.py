@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from planner_core import Gripper, PlannerConfig
-from planner_core.collision import finger_corners, finger_hits, finger_offsets
+from planner_core.collision import ObstacleMap, finger_corners, finger_hits, finger_offsets
 from planner_core.encoding import encode_part
 from planner_core.features import OrientationTables, axial_difference, axis_offset, cost
 
@@ -83,7 +83,7 @@ def test_finger_hits_count_obstacles_outside_the_gap_only() -> None:
     g = Gripper(max_opening_px=150, finger_width_px=20, finger_thickness_px=8)
     # Fingers just outside the left and right faces, pointing away from the gap: free.
     hits = finger_hits(
-        obstacles,
+        ObstacleMap.of(obstacles, g),
         np.array([49.5, 149.5]),
         np.array([50.0, 50.0]),
         np.array([-1.0, 1.0]),
@@ -93,17 +93,17 @@ def test_finger_hits_count_obstacles_outside_the_gap_only() -> None:
     assert hits.tolist() == [0, 0]
     # Pointing into the part instead: the whole finger is on part pixels.
     hits = finger_hits(
-        obstacles, np.array([49.5]), np.array([50.0]), np.array([1.0]), np.array([0.0]), g
+        ObstacleMap.of(obstacles, g), np.array([49.5]), np.array([50.0]), np.array([1.0]), np.array([0.0]), g
     )
     assert hits[0] == 160
     # A neighbouring part next to the right face is hit.
     obstacles[40:60, 153:160] = 1
     hits = finger_hits(
-        obstacles, np.array([149.5]), np.array([50.0]), np.array([1.0]), np.array([0.0]), g
+        ObstacleMap.of(obstacles, g), np.array([149.5]), np.array([50.0]), np.array([1.0]), np.array([0.0]), g
     )
     assert hits[0] > 50
     # Outside the image is free.
     hits = finger_hits(
-        obstacles, np.array([1.0]), np.array([1.0]), np.array([-1.0]), np.array([0.0]), g
+        ObstacleMap.of(obstacles, g), np.array([1.0]), np.array([1.0]), np.array([-1.0]), np.array([0.0]), g
     )
     assert hits[0] == 0

@@ -8,8 +8,12 @@ import cv2
 import numpy as np
 
 from planner_core.encoding import encode_boundary
-from planner_core.quadtree import Root, Windows, boundary_indicator, box_sum, expand, summed_area
+from planner_core.quadtree import Root, Windows, box_sum, expand, summed_area
 from planner_core.sampling import midline_samples
+
+
+def boundary_indicator(enc: np.ndarray) -> np.ndarray:
+    return ((enc != 0) & (enc != 255)).astype(np.float32)
 
 
 def _disc(size: int = 128, radius: int = 50) -> np.ndarray:
