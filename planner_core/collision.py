@@ -16,7 +16,6 @@ from dataclasses import dataclass
 from typing import cast
 
 import cv2
-
 import numpy as np
 from numpy.typing import NDArray
 

@@ -126,10 +126,12 @@ class PlannerConfig(_FromDict):
         Default True.
     segmentation : {"background", "local", "otsu"}
         Thresholding: ``"background"`` fits a smooth illumination surface to the background
-        (robust to uneven light) and applies Otsu to the corrected image; ``"local"`` is an
-        adaptive mean threshold over ``local_block_px``; ``"otsu"`` is one global Otsu
-        threshold. Polarity (bright or dark parts) is decided from the image border. Default
-        ``"background"``.
+        (robust to uneven light), classes pixels against it with Otsu and thresholds at the
+        midpoint of the two class medians (where the edge is); ``"local"`` is an adaptive mean
+        threshold over ``local_block_px``, for parts smaller than that block (larger ones lose
+        their interior where a hole-filled outline does not close); ``"otsu"`` is one global
+        Otsu threshold, a baseline that fails under uneven light. Polarity (bright or dark
+        parts) is decided from the image border. Default ``"background"``.
     smoothing_sigma_px : float
         Gaussian blur before thresholding (noise suppression); 0 disables. Default 1.0.
     normal_sigma_px : float

@@ -58,7 +58,7 @@ class OrientationTables:
         # stack makes each box lookup one gather for all three moments.
         return OrientationTables(np.dstack(planes))
 
-    def spread(self, cx: IntArray, cy: IntArray, half: int) -> FloatArray:
+    def spread(self, cx: IntArray, cy: IntArray, half: int | IntArray) -> FloatArray:
         """Circular std (rad) of normal orientation in boxes of half-side ``half`` at (cx, cy)."""
         h, w = self.table.shape[0] - 1, self.table.shape[1] - 1
         x0 = np.maximum(cx - half, 0)

@@ -120,7 +120,8 @@ def inward_sign(
     score = np.take(_INSIDENESS, np.take(encoded, iy * w + ix, mode="clip"))
     score[off] = 0
     k = x.size
-    return np.sign(score[:k] - score[k:]).astype(np.int8)
+    sign: NDArray[np.int8] = np.sign(score[:k] - score[k:]).astype(np.int8)
+    return sign
 
 
 def first_exit(

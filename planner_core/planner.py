@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from numpy.typing import NDArray
@@ -47,6 +47,8 @@ from planner_core.trace import (
 
 FloatArray = NDArray[np.float64]
 
+# Levels scored together when early stopping is on (see _plan_part).
+_LEVELS_PER_BATCH = 2
 # Opposite points closer than this along the ray mean a sliver thinner than a pixel.
 _MIN_THICKNESS_PX = 1.0
 
@@ -81,16 +83,23 @@ class _Scored:
     cost: FloatArray
     reason: NDArray[np.uint8]
 
+    def rows(self, a: int, b: int) -> _Scored:
+        """Candidates ``a:b`` (one level of a batch)."""
+        return _Scored(*(getattr(self, f.name)[a:b] for f in fields(self)))
+
 
 def _score(
     ctx: _PartContext,
     samples: Samples,
-    windows: Windows,
+    half: NDArray[np.int64],
     obstacles: ObstacleMap,
     gripper: Gripper,
     config: PlannerConfig,
 ) -> _Scored:
-    """Opposite points, features, cost, opening and collision checks for one level's samples."""
+    """Opposite points, features, cost, opening and collision checks for a batch of samples.
+
+    ``half`` is each sample's curvature-window half side (px), which depends on its level.
+    """
     n = len(samples)
     cx = samples.x.astype(np.float64)
     cy = samples.y.astype(np.float64)
@@ -120,15 +129,22 @@ def _score(
     # first contact and beyond the opposite one, each found by bisection (both in one batch).
     t_out = np.concatenate([t_back[g], t_exit[g]])
     crossing = edge_crossing(
-        ctx.dist, np.tile(cx[f], 2), np.tile(cy[f], 2),
-        np.concatenate([-nx[f], nx[f]]), np.concatenate([-ny[f], ny[f]]), t_out - 0.5, t_out,
+        ctx.dist,
+        np.tile(cx[f], 2),
+        np.tile(cy[f], 2),
+        np.concatenate([-nx[f], nx[f]]),
+        np.concatenate([-ny[f], ny[f]]),
+        t_out - 0.5,
+        t_out,
     )
     t1, t2 = crossing[:k], crossing[k:]
     p1f = np.stack([cx[f] - t1 * nx[f], cy[f] - t1 * ny[f]], axis=1)
     p2f = np.stack([cx[f] + t2 * nx[f], cy[f] + t2 * ny[f]], axis=1)
-    half = max(round(windows.size_px), config.curvature_window_px) // 2
-    spread = ctx.tables.spread(np.concatenate([samples.x[f], qx[g]]),
-                               np.concatenate([samples.y[f], qy[g]]), half)
+    spread = ctx.tables.spread(
+        np.concatenate([samples.x[f], qx[g]]),
+        np.concatenate([samples.y[f], qy[g]]),
+        np.tile(half[f], 2),
+    )
     curvature_f = 0.5 * (spread[:k] + spread[k:])
     parallelism_f = axial_difference(theta1[f], theta2f)
     com_f = axis_offset(p1f[:, 0], p1f[:, 1], nx[f], ny[f], ctx.centroid) / ctx.radius_px
@@ -168,8 +184,18 @@ def _score(
     p2[f] = p2f
     reason = np.full(n, Reason.NO_OPPOSITE, np.uint8)
     reason[f] = reason_f
-    return _Scored(p1, p2, nx, ny, full(width_f), full(curvature_f), full(parallelism_f),
-                   full(com_f), full(cost_f), reason)
+    return _Scored(
+        p1,
+        p2,
+        nx,
+        ny,
+        full(width_f),
+        full(curvature_f),
+        full(parallelism_f),
+        full(com_f),
+        full(cost_f),
+        reason,
+    )
 
 
 def _context(region: PartRegion, config: PlannerConfig) -> _PartContext:
@@ -252,24 +278,54 @@ def _plan_part(
     best: Grasp | None = None
     levels: list[LevelStats] = []
     level = 0
-    for level in range(1, config.max_level + 1):
-        start = time.perf_counter()
-        windows = expand(
-            windows, root=ctx.root, count_table=ctx.tables.count, shape=ctx.encoded.shape
+    # Levels are scored in batches (two at a time with early stopping, all at once without):
+    # a level costs mostly fixed per-call overhead, so scoring the next level alongside is
+    # nearly free, and early stopping still returns exactly the first level's best grasp.
+    batch = _LEVELS_PER_BATCH if config.early_stop else config.max_level
+    for first in range(1, config.max_level + 1, batch):
+        expanded: list[tuple[Windows, Samples, float]] = []
+        for _ in range(first, min(first + batch, config.max_level + 1)):
+            t0 = time.perf_counter()
+            windows = expand(
+                windows, root=ctx.root, count_table=ctx.tables.count, shape=ctx.encoded.shape
+            )
+            samples = midline_samples(ctx.encoded, windows, seen)
+            expanded.append((windows, samples, time.perf_counter() - t0))
+            if len(windows) == 0:
+                break
+        half = np.concatenate(
+            [
+                np.full(len(smp), max(round(win.size_px), config.curvature_window_px) // 2)
+                for win, smp, _ in expanded
+            ]
         )
-        samples = midline_samples(ctx.encoded, windows, seen)
-        scored = _score(ctx, samples, windows, obstacles, gripper, config)
-        accepted = np.flatnonzero(scored.reason == Reason.ACCEPTED)
-        if accepted.size:
-            # argmin takes the first of equal costs: sampling order is deterministic.
-            i = int(accepted[np.argmin(scored.cost[accepted])])
-            if best is None or scored.cost[i] < best.cost:
-                best = _grasp(ctx, scored, i, level)
-        elapsed_ms = (time.perf_counter() - start) * 1e3
-        levels.append(LevelStats(level, len(windows), len(samples), int(accepted.size), elapsed_ms))
-        if trace is not None:
-            _emit_level(trace, ctx, windows, scored, levels[-1])
-        if (config.early_stop and best is not None) or len(windows) == 0:
+        t0 = time.perf_counter()
+        scored = _score(
+            ctx, Samples.concat([smp for _, smp, _ in expanded]), half, obstacles, gripper, config
+        )
+        score_s = time.perf_counter() - t0
+        total = max(len(scored.reason), 1)
+        offset = 0
+        stop = False
+        for win, smp, expand_s in expanded:
+            level, n = win.level, len(smp)
+            rows = scored.rows(offset, offset + n)
+            offset += n
+            accepted = np.flatnonzero(rows.reason == Reason.ACCEPTED)
+            if accepted.size:
+                # argmin takes the first of equal costs: sampling order is deterministic.
+                i = int(accepted[np.argmin(rows.cost[accepted])])
+                if best is None or rows.cost[i] < best.cost:
+                    best = _grasp(ctx, rows, i, level)
+            # The batch's scoring time is shared out by candidate count.
+            time_ms = (expand_s + score_s * n / total) * 1e3
+            levels.append(LevelStats(level, len(win), n, int(accepted.size), time_ms))
+            if trace is not None:
+                _emit_level(trace, ctx, win, rows, levels[-1])
+            stop = (config.early_stop and best is not None) or len(win) == 0
+            if stop:
+                break
+        if stop:
             break
     if trace is not None:
         emit(trace, "on_choice", ChoiceEvent(region.index, best, level))

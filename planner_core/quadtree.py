@@ -15,7 +15,6 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-
 IntArray = NDArray[np.int64]
 
 

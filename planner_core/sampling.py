@@ -31,6 +31,15 @@ class Samples:
     def __len__(self) -> int:
         return int(self.x.size)
 
+    @staticmethod
+    def concat(parts: list[Samples]) -> Samples:
+        """The samples of several levels, in order (window indices stay per level)."""
+        return Samples(
+            np.concatenate([p.x for p in parts]),
+            np.concatenate([p.y for p in parts]),
+            np.concatenate([p.window for p in parts]),
+        )
+
 
 def _line_pixels(
     start: IntArray, stop: IntArray, fixed: IntArray

@@ -22,7 +22,7 @@ from planner_core.errors import PartClippedError
 # Low-resolution grid on which the illumination surface is fitted: illumination is smooth, so
 # ~48 px on the long side is plenty and keeps the fit to a fraction of a millisecond.
 _FIT_SIDE_PX = 48
-_FIT_ITERATIONS = 3
+_FIT_ITERATIONS = 2
 # Residuals are shifted by this before the uint8 Otsu so background noise below the surface is
 # not all clipped onto one histogram bin.
 _RESIDUAL_OFFSET = 32.0
@@ -48,7 +48,7 @@ class PartRegion:
     area_px : float
         Number of pixels of the filled part.
     centroid_xy : tuple of float
-        Centre of area (x, y) of the filled part.
+        Centre of area (x, y) of the part's outline polygon.
     mask : numpy.ndarray
         (h + 2*CROP_PAD_PX, w + 2*CROP_PAD_PX) uint8, 1 on this part alone (holes filled).
     origin_xy : tuple of int
@@ -136,7 +136,7 @@ def _threshold_surface(
     The surface is a least-squares polynomial fitted to the pixels currently classed as
     background; re-classifying against it a few times converges even where the first global
     split put a dim corner of parts into the background. Also returns the contrast of the final
-    split (grey levels).
+    split: the difference of the class medians (grey levels).
     """
     sh, sw = small.shape
     terms = _poly_terms(sh, sw, degree)
@@ -159,11 +159,13 @@ def _threshold_surface(
     # the part and background levels (a symmetric blur keeps the edge there), so threshold at
     # the midpoint of the class medians. Otsu's own value drifts towards the larger class and
     # would grow or shrink parts by up to a pixel.
+    contrast = 0.0
     if background.any() and not background.all():
         levels = residual.astype(np.uint8)
-        threshold = 0.5 * (_median_u8(levels[background]) + _median_u8(levels[~background]))
+        lo, hi = _median_u8(levels[background]), _median_u8(levels[~background])
+        threshold, contrast = 0.5 * (lo + hi), hi - lo
     out: NDArray[np.float64] = (surface + sign * (threshold - _RESIDUAL_OFFSET)).reshape(sh, sw)
-    return out, _contrast(residual, threshold)
+    return out, contrast
 
 
 def _foreground(
@@ -264,9 +266,7 @@ def segment(grey: NDArray[np.uint8], config: PlannerConfig) -> Segmentation:
         x, y, bw, bh = bbox
         crop = np.zeros((bh + 2 * pad, bw + 2 * pad), np.uint8)
         cv2.drawContours(crop, [contour], -1, 1, thickness=cv2.FILLED, offset=(pad - x, pad - y))
-        cols = crop.sum(axis=0, dtype=np.int64)
-        rows = crop.sum(axis=1, dtype=np.int64)
-        area = float(cols.sum())
+        area = float(cv2.countNonZero(crop))
         if area < config.min_part_area_px:
             continue
         if clipped and config.on_clipped_part == "error":
@@ -274,9 +274,13 @@ def segment(grey: NDArray[np.uint8], config: PlannerConfig) -> Segmentation:
         if clipped:
             continue
         origin = (x - pad, y - pad)
+        # Centre of area of the outline polygon (through the boundary pixel centres): within a
+        # small fraction of a pixel of the pixels' centroid, and ~10x cheaper.
+        m = cv2.moments(contour)
         centroid = (
-            origin[0] + float(cols @ np.arange(cols.size)) / area,
-            origin[1] + float(rows @ np.arange(rows.size)) / area,
+            (m["m10"] / m["m00"], m["m01"] / m["m00"])
+            if m["m00"] > 0
+            else (x + (bw - 1) / 2.0, y + (bh - 1) / 2.0)
         )
         parts.append(PartRegion(len(parts), contour, bbox, area, centroid, crop, origin))
     return Segmentation(obstacles=obstacles, parts=tuple(parts), bright_parts=bright)

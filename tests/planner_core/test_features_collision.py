@@ -93,17 +93,32 @@ def test_finger_hits_count_obstacles_outside_the_gap_only() -> None:
     assert hits.tolist() == [0, 0]
     # Pointing into the part instead: the whole finger is on part pixels.
     hits = finger_hits(
-        ObstacleMap.of(obstacles, g), np.array([49.5]), np.array([50.0]), np.array([1.0]), np.array([0.0]), g
+        ObstacleMap.of(obstacles, g),
+        np.array([49.5]),
+        np.array([50.0]),
+        np.array([1.0]),
+        np.array([0.0]),
+        g,
     )
     assert hits[0] == 160
     # A neighbouring part next to the right face is hit.
     obstacles[40:60, 153:160] = 1
     hits = finger_hits(
-        ObstacleMap.of(obstacles, g), np.array([149.5]), np.array([50.0]), np.array([1.0]), np.array([0.0]), g
+        ObstacleMap.of(obstacles, g),
+        np.array([149.5]),
+        np.array([50.0]),
+        np.array([1.0]),
+        np.array([0.0]),
+        g,
     )
     assert hits[0] > 50
     # Outside the image is free.
     hits = finger_hits(
-        ObstacleMap.of(obstacles, g), np.array([1.0]), np.array([1.0]), np.array([-1.0]), np.array([0.0]), g
+        ObstacleMap.of(obstacles, g),
+        np.array([1.0]),
+        np.array([1.0]),
+        np.array([-1.0]),
+        np.array([0.0]),
+        g,
     )
     assert hits[0] == 0

@@ -8,7 +8,15 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from planner_core import Grasp, Gripper, PlannerConfig, PlanResult, plan_grasp
+from planner_core import (
+    Grasp,
+    Gripper,
+    PlannerConfig,
+    PlanResult,
+    Reason,
+    TraceRecorder,
+    plan_grasp,
+)
 from planner_core.collision import finger_corners
 from planner_core.scenes import SHAPE_NAMES, Scene, demo_scene, make_part, render_scene
 
@@ -220,3 +228,18 @@ def test_the_geometry_check_rejects_bad_grasps() -> None:
     )
     with pytest.raises(AssertionError):
         check_grasp(scene, inner)
+
+
+def test_part_wider_than_the_opening_everywhere_has_no_grasp() -> None:
+    scene = demo_scene("circle", scale=1.4)  # 302 px across
+    rec = TraceRecorder()
+    result = plan_grasp(np.asarray(scene.image), gripper=GRIPPER, trace=rec)
+    assert result.status == "no_grasp"
+    assert result.grasp is None
+    assert len(result.parts[0].levels) == 5
+    reasons = np.concatenate([b.reason for b in rec.candidates])
+    assert (
+        reasons[np.isfinite(np.concatenate([b.cost for b in rec.candidates]))] == Reason.WIDTH
+    ).mean() > 0.9
+    # With a gripper that opens wide enough, it is gripped.
+    assert plan_grasp(np.asarray(scene.image), gripper=Gripper(max_opening_px=320)).grasp
