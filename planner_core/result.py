@@ -9,6 +9,22 @@ Status = Literal["ok", "no_grasp", "no_part"]
 Point = tuple[float, float]
 
 
+TIMING_KEYS = frozenset({"timing_ms", "time_ms"})
+
+
+def strip_timing(obj: Any) -> Any:
+    """A copy of a result dict (or any JSON value) without its timing fields.
+
+    Everything else in a result is deterministic, so two plans of the same frame and request
+    compare equal after this.
+    """
+    if isinstance(obj, dict):
+        return {k: strip_timing(v) for k, v in obj.items() if k not in TIMING_KEYS}
+    if isinstance(obj, list):
+        return [strip_timing(v) for v in obj]
+    return obj
+
+
 def _pt(p: Point) -> list[float]:
     """A point as a JSON list [x, y]."""
     return [float(p[0]), float(p[1])]

@@ -1,8 +1,10 @@
 """``python -m service.demo``: the main job on embedded defaults (what ``make run`` runs).
 
-Renders a synthetic demo scene (a part of each of several classes), plans a grasp for every
-part, prints the result and writes ``out/scene.png`` (the camera image), ``out/grasp.png``
-(the overlay) and ``out/result.json``.
+Starts the grasp service as a subprocess on a free loopback port, publishes the bundled demo
+frame (``service/data/demo_tray.png``) with ``CameraPublisher``, asks ``GraspClient`` for the
+grasps, prints them, writes ``out/result.json`` (the reply) and ``out/grasp.png`` (the overlay,
+drawn from a local traced plan of the same frame, which must give the service's answer bit for
+bit), and stops the service with SIGINT.
 """
 
 from __future__ import annotations
@@ -11,21 +13,30 @@ import argparse
 import json
 import logging
 import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
 import cv2
+import numpy as np
+from quadgrasp_client import CameraPublisher, GraspClient, QuadgraspError
 
-from planner_core import Gripper, PlannerConfig, TraceRecorder, plan_grasp
+from planner_core import Gripper, TraceRecorder, plan_grasp
 from planner_core.overlay import draw_overlay
+from planner_core.result import strip_timing
 from planner_core.scenes import Scene, make_part, render_scene
-from service.plan_cli import _summary
 
 _log = logging.getLogger("service.demo")
+DEMO_FRAME = Path(__file__).parent / "data" / "demo_tray.png"
 
 
 def demo_tray(*, seed: int = 0) -> Scene:
-    """A 640x480 tray with four parts: a square, a U bracket, a washer and merged ellipses."""
+    """The demo scene (640x480): a square, a U bracket, a washer and merged ellipses."""
     parts = [
         make_part("square", center_xy=(150, 130), size_px=130, angle_rad=0.35),
         make_part("u_shape", center_xy=(470, 135), size_px=170, angle_rad=-0.4),
@@ -35,30 +46,78 @@ def demo_tray(*, seed: int = 0) -> Scene:
     return render_scene(parts, light_gradient=0.4, noise_sigma=3.0, blur_sigma_px=0.8, seed=seed)
 
 
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _summary(reply: dict[str, object]) -> str:
+    """The grasps, one line a part."""
+    lines = [f"status: {reply['status']}  service: {reply['service_id']}"]
+    for part in reply["parts"]:  # type: ignore[attr-defined]
+        g = part["grasp"]
+        if g is None:
+            lines.append(f"  part #{part['index']}: no acceptable grasp")
+            continue
+        lines.append(
+            f"  part #{part['index']}: p1=({g['p1'][0]:.1f}, {g['p1'][1]:.1f}) "
+            f"p2=({g['p2'][0]:.1f}, {g['p2'][1]:.1f}) width={g['width_px']:.1f}px "
+            f"angle={math.degrees(g['angle_rad']):.1f}deg cost={g['cost']:.3f} "
+            f"level={g['level']}"
+        )
+    return "\n".join(lines)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the demo; returns the exit code."""
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    """Run the demo; returns the exit code (0 when a grasp was found)."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s %(message)s")
     p = argparse.ArgumentParser(prog="python -m service.demo", description=__doc__)
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default out)")
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    scene = demo_tray()
-    gripper, config = Gripper(), PlannerConfig()
-    trace = TraceRecorder()
-    result = plan_grasp(scene.image, gripper=gripper, config=config, trace=trace)
-    print(_summary(result))
-    cv2.imwrite(str(args.out / "scene.png"), scene.image)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    service = subprocess.Popen(
+        [sys.executable, "-m", "service", "--listen", endpoint, "--service-id", "demo"],
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    try:
+        with (
+            GraspClient("cell0", connect=[endpoint], timeout_s=10.0) as client,
+            CameraPublisher("cam0", cell="cell0", connect=[endpoint]) as camera,
+        ):
+            client.wait_for_service(timeout_s=30.0)
+            info = camera.publish_file(DEMO_FRAME)
+            _log.info("published %s frame_id=%d", DEMO_FRAME.name, info.frame_id)
+            reply = None
+            for _ in range(50):  # the frame may still be in flight: retry briefly
+                try:
+                    reply = client.plan("cam0")
+                    break
+                except QuadgraspError as exc:
+                    if getattr(exc, "code", None) != "unknown_camera":
+                        raise
+                    time.sleep(0.05)
+            if reply is None:
+                _log.error("the service never received the demo frame")
+                return 1
+    finally:
+        service.send_signal(signal.SIGINT)
+        code = service.wait(timeout=30)
+        _log.info("service stopped exit_code=%d", code)
+    print(_summary(reply.raw))
+    (args.out / "result.json").write_text(json.dumps(reply.raw, indent=2) + "\n")
+    image = np.ascontiguousarray(cv2.imread(str(DEMO_FRAME), cv2.IMREAD_UNCHANGED), np.uint8)
+    gripper, trace = Gripper(), TraceRecorder()
+    local = plan_grasp(image, gripper=gripper, trace=trace)
+    if strip_timing(local.to_dict()["parts"]) != strip_timing(reply.raw["parts"]):
+        _log.warning("local plan of the same frame differs from the service's reply")
     cv2.imwrite(
-        str(args.out / "grasp.png"), draw_overlay(scene.image, result, gripper=gripper, trace=trace)
+        str(args.out / "grasp.png"), draw_overlay(image, local, gripper=gripper, trace=trace)
     )
-    (args.out / "result.json").write_text(json.dumps(result.to_dict(), indent=2) + "\n")
-    _log.info(
-        "wrote %s, %s and %s",
-        args.out / "scene.png",
-        args.out / "grasp.png",
-        args.out / "result.json",
-    )
-    return 0 if result.status == "ok" else 1
+    _log.info("wrote %s and %s", args.out / "result.json", args.out / "grasp.png")
+    return 0 if reply.status == "ok" else 1
 
 
 if __name__ == "__main__":

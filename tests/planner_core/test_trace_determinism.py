@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import logging
-from typing import Any
 
 import numpy as np
 import pytest
@@ -19,15 +18,8 @@ from planner_core import (
     TraceRecorder,
     plan_grasp,
 )
+from planner_core.result import strip_timing
 from planner_core.scenes import demo_scene, make_part, render_scene
-
-
-def _strip_timing(d: Any) -> Any:
-    if isinstance(d, dict):
-        return {k: _strip_timing(v) for k, v in d.items() if k not in ("timing_ms", "time_ms")}
-    if isinstance(d, list):
-        return [_strip_timing(v) for v in d]
-    return d
 
 
 def _tray() -> np.ndarray:
@@ -43,12 +35,12 @@ def test_same_input_same_result_dict() -> None:
     img = _tray()
     a = plan_grasp(img).to_dict()
     b = plan_grasp(img.copy()).to_dict()
-    assert json.dumps(_strip_timing(a), sort_keys=True) == json.dumps(
-        _strip_timing(b), sort_keys=True
+    assert json.dumps(strip_timing(a), sort_keys=True) == json.dumps(
+        strip_timing(b), sort_keys=True
     )
     # A trace observer does not change the answer.
     c = plan_grasp(img, trace=TraceRecorder()).to_dict()
-    assert _strip_timing(c) == _strip_timing(a)
+    assert strip_timing(c) == strip_timing(a)
 
 
 def test_result_dict_is_json_and_has_the_wire_shape() -> None:
@@ -144,7 +136,7 @@ def test_a_failing_observer_never_breaks_planning(caplog: pytest.LogCaptureFixtu
     img = np.asarray(demo_scene("ellipse").image)
     with caplog.at_level(logging.WARNING, logger="planner_core.trace"):
         result = plan_grasp(img, trace=_Exploding())
-    assert _strip_timing(result.to_dict()) == _strip_timing(plan_grasp(img).to_dict())
+    assert strip_timing(result.to_dict()) == strip_timing(plan_grasp(img).to_dict())
     assert any("sink down" in str(r.exc_info[1]) for r in caplog.records if r.exc_info)
 
 

@@ -1,0 +1,163 @@
+"""``grasp-client``: plan, publish camera frames, or check a service's health.
+
+    grasp-client plan --camera cam0 [--image FILE] [--frame-id N] [--part N] [--json]
+    grasp-client publish DIR_OR_FILE --camera cam0 [--fps 10] [--loop] [--count N]
+    grasp-client health [--service-id ID]
+
+Common options: ``--cell cell0 --connect tcp/127.0.0.1:7447 --mode client --timeout 5``.
+Exit codes: 0 ok, 1 planned but no grasp, 2 bad usage or input, 3 service error, 4 timeout or
+no service.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from quadgrasp_client.client import GraspClient
+from quadgrasp_client.errors import (
+    GraspTimeout,
+    ProtocolError,
+    QuadgraspError,
+    ServiceError,
+    ServiceUnavailable,
+)
+from quadgrasp_client.publisher import CameraPublisher
+from quadgrasp_client.results import PlanReply
+from quadgrasp_client.session import DEFAULT_ENDPOINT
+
+_IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg"}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line."""
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--cell", default="cell0")
+    common.add_argument("--prefix", default="quadgrasp")
+    common.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help=f"zenoh endpoint, repeatable (default {DEFAULT_ENDPOINT})",
+    )
+    common.add_argument("--mode", choices=["client", "peer"], default="client")
+    common.add_argument(
+        "--timeout",
+        type=float,
+        default=5.0,
+        metavar="S",
+        help="seconds to wait for a service and for each reply (default 5)",
+    )
+    p = argparse.ArgumentParser(
+        prog="grasp-client",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+    plan = sub.add_parser("plan", parents=[common], help="ask for a grasp")
+    plan.add_argument("--camera", required=True)
+    plan.add_argument("--image", type=Path, help="plan on this PNG/JPEG instead of a frame")
+    plan.add_argument("--frame-id", type=int)
+    plan.add_argument("--part", type=int)
+    plan.add_argument("--json", action="store_true", help="print the whole reply as JSON")
+    pub = sub.add_parser("publish", parents=[common], help="publish image files as frames")
+    pub.add_argument("source", type=Path, help="a PNG/JPEG file or a folder of them")
+    pub.add_argument("--camera", required=True)
+    pub.add_argument("--fps", type=float, default=10.0)
+    pub.add_argument("--loop", action="store_true", help="repeat the files forever")
+    pub.add_argument("--count", type=int, help="stop after this many frames")
+    health = sub.add_parser("health", parents=[common], help="print a service's health")
+    health.add_argument("--service-id")
+    return p
+
+
+def _summary(reply: PlanReply) -> str:
+    """A few readable lines."""
+    lines = [
+        f"status: {reply.status}  service: {reply.service_id}  camera: {reply.camera}  "
+        f"frame: {reply.frame_id}  plan: {reply.timing_ms.get('plan', math.nan):.2f} ms"
+    ]
+    for part in reply.parts:
+        g = part.grasp
+        if g is None:
+            lines.append(f"  part #{part.index}: no acceptable grasp")
+        else:
+            lines.append(
+                f"  part #{part.index}: center=({g.center[0]:.1f}, {g.center[1]:.1f}) "
+                f"angle={math.degrees(g.angle_rad):.1f}deg width={g.width_px:.1f}px "
+                f"cost={g.cost:.3f}"
+            )
+    return "\n".join(lines)
+
+
+def _files(source: Path) -> list[Path]:
+    """The image files to publish, sorted."""
+    if source.is_dir():
+        files = sorted(p for p in source.iterdir() if p.suffix.lower() in _IMAGE_SUFFIXES)
+    else:
+        files = [source]
+    if not files or not all(f.is_file() for f in files):
+        raise ProtocolError(f"{source}: no PNG or JPEG files found")
+    return files
+
+
+def _publish(args: argparse.Namespace, connect: list[str]) -> int:
+    """Publish files at ``--fps``."""
+    files = _files(args.source)
+    period = 1.0 / args.fps if args.fps > 0 else 0.0
+    sent = 0
+    with CameraPublisher(
+        args.camera, cell=args.cell, prefix=args.prefix, connect=connect, mode=args.mode
+    ) as cam:
+        next_t = time.monotonic()
+        while True:
+            for f in files:
+                if args.count is not None and sent >= args.count:
+                    return 0
+                info = cam.publish_file(f)
+                sent += 1
+                print(f"published {f.name} frame_id={info.frame_id}", flush=True)
+                next_t += period
+                time.sleep(max(0.0, next_t - time.monotonic()))
+            if not args.loop:
+                return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    connect = args.connect or [DEFAULT_ENDPOINT]
+    try:
+        if args.command == "publish":
+            return _publish(args, connect)
+        with GraspClient(
+            args.cell, connect=connect, mode=args.mode, prefix=args.prefix, timeout_s=args.timeout
+        ) as client:
+            if args.command == "health":
+                print(json.dumps(client.health(args.service_id), indent=2))
+                return 0
+            reply = client.plan(
+                args.camera, image=args.image, frame_id=args.frame_id, part=args.part
+            )
+            print(json.dumps(reply.raw, indent=2) if args.json else _summary(reply))
+            return 0 if reply.status == "ok" else 1
+    except ServiceError as exc:
+        print(f"grasp-client: service error {exc}", file=sys.stderr)
+        return 3
+    except (GraspTimeout, ServiceUnavailable) as exc:
+        print(f"grasp-client: {exc}", file=sys.stderr)
+        return 4
+    except (QuadgraspError, OSError) as exc:
+        print(f"grasp-client: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,453 @@
+"""``GraspClient`` (sync) and ``AsyncGraspClient`` (asyncio): ask the service for grasps.
+
+Both discover service instances through their liveliness tokens, spread queries over the live
+ones in turn, and turn error replies into typed exceptions carrying the code.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import threading
+import time
+import uuid
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Self
+
+import numpy as np
+import zenoh
+from numpy.typing import NDArray
+
+from quadgrasp_client.errors import (
+    GraspTimeout,
+    ProtocolError,
+    QuadgraspError,
+    ServiceUnavailable,
+    service_error,
+)
+from quadgrasp_client.frames import encode_array, encode_file
+from quadgrasp_client.protocol import (
+    DEFAULT_PREFIX,
+    Keys,
+    PlanRequest,
+    check_name,
+    parse_error,
+    parse_reply,
+)
+from quadgrasp_client.results import PlanReply
+from quadgrasp_client.session import DEFAULT_ENDPOINT, Mode, open_session
+
+ImageArg = NDArray[np.uint8] | str | Path | None
+
+
+class _ClientCore:
+    """What both clients share: the session, the live services, requests and replies."""
+
+    def __init__(
+        self,
+        cell: str,
+        *,
+        connect: Sequence[str],
+        mode: Mode,
+        listen: Sequence[str],
+        prefix: str,
+        timeout_s: float,
+        session: zenoh.Session | None,
+    ) -> None:
+        if not timeout_s > 0:
+            raise QuadgraspError(f"timeout_s must be > 0, got {timeout_s!r}")
+        self.keys = Keys(cell, prefix)
+        self.timeout_s = float(timeout_s)
+        self._own_session = session is None
+        self._session = session or open_session(
+            mode=mode, connect=connect, listen=listen, connect_timeout_s=timeout_s
+        )
+        self._lock = threading.Lock()
+        self._changed = threading.Condition(self._lock)
+        self._live: list[str] = []
+        self._next = 0
+        self._tokens = self._session.liveliness().declare_subscriber(
+            self.keys.services, self._on_token, history=True
+        )
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        """Track service instances appearing and disappearing."""
+        try:
+            sid = self.keys.service_of(str(sample.key_expr))
+        except ProtocolError:
+            return
+        with self._changed:
+            if sample.kind == zenoh.SampleKind.PUT and sid not in self._live:
+                self._live.append(sid)
+                self._live.sort()
+            elif sample.kind == zenoh.SampleKind.DELETE and sid in self._live:
+                self._live.remove(sid)
+            self._changed.notify_all()
+
+    def services(self) -> list[str]:
+        """The service ids currently alive for the cell, sorted."""
+        with self._lock:
+            return list(self._live)
+
+    def _pick(self, service_id: str | None, timeout_s: float) -> str:
+        """A live service: the one asked for, else the next in turn (waiting for one)."""
+        if service_id is not None:
+            return check_name("service", service_id)
+        deadline = time.monotonic() + timeout_s
+        with self._changed:
+            while not self._live:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise ServiceUnavailable(self.keys.cell, timeout_s)
+                self._changed.wait(left)
+            sid = self._live[self._next % len(self._live)]
+            self._next += 1
+            return sid
+
+    def _request(
+        self,
+        camera: str,
+        *,
+        frame_id: int | None,
+        part: int | None,
+        gripper: Mapping[str, float] | None,
+        config: Mapping[str, Any] | None,
+        image: ImageArg,
+    ) -> tuple[PlanRequest, bytes | None]:
+        """The request and, when the query carries its own image, the attachment bytes."""
+        data: bytes | None = None
+        info = None
+        if isinstance(image, np.ndarray):
+            data, info = encode_array(image, frame_id=frame_id or 0)
+        elif image is not None:
+            data, info = encode_file(image, frame_id=frame_id or 0)
+        req = PlanRequest(
+            camera=check_name("camera", camera),
+            frame_id=frame_id,
+            part=part,
+            gripper=dict(gripper or {}),
+            config=dict(config or {}),
+            request_id=uuid.uuid4().hex,
+            image=info,
+        )
+        return req, data
+
+    @staticmethod
+    def _raise_error(reply: zenoh.Reply, what: str, timeout_s: float) -> None:
+        """Raise the typed exception of an error reply.
+
+        Zenoh itself answers a query that timed out with a bare ``Timeout`` error reply (the
+        service's errors are always JSON); that becomes GraspTimeout, not a service error.
+        """
+        assert reply.err is not None
+        data = reply.err.payload.to_bytes()
+        if data == b"Timeout":
+            raise GraspTimeout(what, timeout_s)
+        raise service_error(*parse_error(data))
+
+    def _result(
+        self, reply: zenoh.Reply, req: PlanRequest, what: str, timeout_s: float
+    ) -> PlanReply:
+        """A reply as a PlanReply, or the typed exception of an error reply."""
+        if reply.ok is not None:
+            parsed = PlanReply.from_dict(parse_reply(reply.ok.payload.to_bytes()))
+            if parsed.request_id != req.request_id:
+                raise ProtocolError(
+                    f"reply for request {parsed.request_id!r} received for {req.request_id!r}"
+                )
+            return parsed
+        self._raise_error(reply, what, timeout_s)
+        raise AssertionError("unreachable")
+
+    def _health(self, reply: zenoh.Reply, what: str, timeout_s: float) -> dict[str, Any]:
+        """A health reply's object, or the typed exception of an error reply."""
+        if reply.ok is None:
+            self._raise_error(reply, what, timeout_s)
+        assert reply.ok is not None
+        value = json.loads(reply.ok.payload.to_bytes())
+        if not isinstance(value, dict):
+            raise ProtocolError("health reply is not a JSON object")
+        return value
+
+    def _close(self) -> None:
+        """Undeclare and close what this client opened."""
+        try:
+            self._tokens.undeclare()
+        finally:
+            if self._own_session:
+                self._session.close()
+
+
+class GraspClient(_ClientCore):
+    """Synchronous client of the grasp service.
+
+    Parameters
+    ----------
+    cell : str
+        The cell whose service to ask.
+    connect : sequence of str
+        Zenoh endpoints (a router, or the service itself). Default ``tcp/127.0.0.1:7447``.
+    mode : {"client", "peer"}
+        Zenoh session mode. Default ``"client"``.
+    listen : sequence of str
+        Listen endpoints in peer mode (none by default).
+    prefix : str
+        Key prefix. Default ``quadgrasp``.
+    timeout_s : float
+        Default timeout of each query, of waiting for a service, and of the first connection.
+        Default 5 s.
+    session : zenoh.Session, optional
+        Use this session instead of opening one (it is then not closed by :meth:`close`).
+
+    Examples
+    --------
+    >>> with GraspClient("cell0") as client:  # doctest: +SKIP
+    ...     reply = client.plan("cam0")
+    ...     print(reply.grasp)
+    """
+
+    def __init__(
+        self,
+        cell: str = "cell0",
+        *,
+        connect: Sequence[str] = (DEFAULT_ENDPOINT,),
+        mode: Mode = "client",
+        listen: Sequence[str] = (),
+        prefix: str = DEFAULT_PREFIX,
+        timeout_s: float = 5.0,
+        session: zenoh.Session | None = None,
+    ) -> None:
+        super().__init__(
+            cell,
+            connect=connect,
+            mode=mode,
+            listen=listen,
+            prefix=prefix,
+            timeout_s=timeout_s,
+            session=session,
+        )
+
+    def wait_for_service(self, timeout_s: float | None = None) -> str:
+        """Block until a service instance is alive; its id. ServiceUnavailable on timeout."""
+        t = self.timeout_s if timeout_s is None else timeout_s
+        with self._changed:
+            deadline = time.monotonic() + t
+            while not self._live:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise ServiceUnavailable(self.keys.cell, t)
+                self._changed.wait(left)
+            return self._live[0]
+
+    def plan(
+        self,
+        camera: str,
+        *,
+        frame_id: int | None = None,
+        part: int | None = None,
+        gripper: Mapping[str, float] | None = None,
+        config: Mapping[str, Any] | None = None,
+        image: ImageArg = None,
+        timeout_s: float | None = None,
+        service_id: str | None = None,
+    ) -> PlanReply:
+        """Ask for a grasp on ``camera``'s latest (or ``frame_id``) frame.
+
+        Parameters
+        ----------
+        camera : str
+            Camera name.
+        frame_id : int, optional
+            A frame the service still keeps; default the latest.
+        part : int, optional
+            Plan only the part with this index.
+        gripper, config : mapping, optional
+            ``Gripper`` / ``PlannerConfig`` field overrides, e.g. ``{"max_opening_px": 180}``.
+        image : numpy.ndarray or path, optional
+            Plan on this image instead of a stored frame (sent in the query's attachment).
+        timeout_s : float, optional
+            Default: the client's ``timeout_s``.
+        service_id : str, optional
+            Ask this instance; default: the live instances in turn.
+
+        Raises
+        ------
+        GraspTimeout, ServiceUnavailable, ServiceError (by code), ProtocolError
+        """
+        t = self.timeout_s if timeout_s is None else timeout_s
+        req, data = self._request(
+            camera, frame_id=frame_id, part=part, gripper=gripper, config=config, image=image
+        )
+        sid = self._pick(service_id, t)
+        what = f"plan query to {sid}"
+        for reply in self._session.get(
+            self.keys.plan(sid), payload=req.to_json(), attachment=data, timeout=t
+        ):
+            return self._result(reply, req, what, t)
+        raise GraspTimeout(what, t)
+
+    def health(
+        self, service_id: str | None = None, *, timeout_s: float | None = None
+    ) -> dict[str, Any]:
+        """The health reply of one instance (default: the first alive)."""
+        t = self.timeout_s if timeout_s is None else timeout_s
+        sid = check_name(
+            "service", service_id if service_id is not None else self.wait_for_service(t)
+        )
+        what = f"health query to {sid}"
+        for reply in self._session.get(self.keys.health(sid), timeout=t):
+            return self._health(reply, what, t)
+        raise GraspTimeout(what, t)
+
+    def close(self) -> None:
+        """Close the session (if this client opened it)."""
+        self._close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+class AsyncGraspClient(_ClientCore):
+    """asyncio client of the grasp service; same parameters as :class:`GraspClient`.
+
+    Queries do not block the event loop: replies arrive through Zenoh callbacks and resolve
+    futures on the loop.
+
+    Examples
+    --------
+    >>> async with AsyncGraspClient("cell0") as client:  # doctest: +SKIP
+    ...     reply = await client.plan("cam0")
+    """
+
+    def __init__(
+        self,
+        cell: str = "cell0",
+        *,
+        connect: Sequence[str] = (DEFAULT_ENDPOINT,),
+        mode: Mode = "client",
+        listen: Sequence[str] = (),
+        prefix: str = DEFAULT_PREFIX,
+        timeout_s: float = 5.0,
+        session: zenoh.Session | None = None,
+    ) -> None:
+        super().__init__(
+            cell,
+            connect=connect,
+            mode=mode,
+            listen=listen,
+            prefix=prefix,
+            timeout_s=timeout_s,
+            session=session,
+        )
+
+    async def wait_for_service(self, timeout_s: float | None = None) -> str:
+        """Wait until a service instance is alive; its id."""
+        t = self.timeout_s if timeout_s is None else timeout_s
+        deadline = time.monotonic() + t
+        while True:
+            live = self.services()
+            if live:
+                return live[0]
+            if time.monotonic() >= deadline:
+                raise ServiceUnavailable(self.keys.cell, t)
+            await asyncio.sleep(0.01)
+
+    async def _get(
+        self,
+        key: str,
+        what: str,
+        timeout_s: float,
+        *,
+        payload: bytes | None = None,
+        attachment: bytes | None = None,
+    ) -> zenoh.Reply:
+        """The first reply of a query, awaited on the loop."""
+        loop = asyncio.get_running_loop()
+        done: asyncio.Future[zenoh.Reply] = loop.create_future()
+
+        def settle(reply: zenoh.Reply | None) -> None:
+            if done.done():
+                return
+            if reply is None:
+                done.set_exception(GraspTimeout(what, timeout_s))
+            else:
+                done.set_result(reply)
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            loop.call_soon_threadsafe(settle, reply)
+
+        def on_end() -> None:
+            # Called when the query is finished: after the replies, or at the timeout.
+            loop.call_soon_threadsafe(settle, None)
+
+        self._session.get(
+            key,
+            zenoh.handlers.Callback(on_reply, on_end),
+            payload=payload,
+            attachment=attachment,
+            timeout=timeout_s,
+        )
+        # The extra second only guards against a lost end-of-query notification.
+        return await asyncio.wait_for(done, timeout_s + 1.0)
+
+    async def plan(
+        self,
+        camera: str,
+        *,
+        frame_id: int | None = None,
+        part: int | None = None,
+        gripper: Mapping[str, float] | None = None,
+        config: Mapping[str, Any] | None = None,
+        image: ImageArg = None,
+        timeout_s: float | None = None,
+        service_id: str | None = None,
+    ) -> PlanReply:
+        """Like :meth:`GraspClient.plan`, awaited."""
+        t = self.timeout_s if timeout_s is None else timeout_s
+        req, data = self._request(
+            camera, frame_id=frame_id, part=part, gripper=gripper, config=config, image=image
+        )
+        if service_id is None:
+            await self.wait_for_service(t)
+        sid = self._pick(service_id, t)
+        what = f"plan query to {sid}"
+        reply = await self._get(
+            self.keys.plan(sid), what, t, payload=req.to_json(), attachment=data
+        )
+        return self._result(reply, req, what, t)
+
+    async def health(
+        self, service_id: str | None = None, *, timeout_s: float | None = None
+    ) -> dict[str, Any]:
+        """The health reply of one instance (default: the first alive)."""
+        t = self.timeout_s if timeout_s is None else timeout_s
+        sid = check_name(
+            "service", service_id if service_id is not None else await self.wait_for_service(t)
+        )
+        what = f"health query to {sid}"
+        return self._health(await self._get(self.keys.health(sid), what, t), what, t)
+
+    async def close(self) -> None:
+        """Close the session (if this client opened it)."""
+        self._close()
+
+    async def __aenter__(self) -> Self:
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await self.close()

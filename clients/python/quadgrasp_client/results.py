@@ -1,0 +1,123 @@
+"""Typed plan replies, parsed from the reply JSON (see docs/protocol.md)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from quadgrasp_client.errors import ProtocolError
+
+Point = tuple[float, float]
+
+
+def _point(value: Any, what: str) -> Point:
+    """[x, y] -> (x, y)."""
+    if not (isinstance(value, list) and len(value) == 2):
+        raise ProtocolError(f"reply field {what} must be [x, y], got {value!r}"[:200])
+    return (float(value[0]), float(value[1]))
+
+
+@dataclass(frozen=True)
+class Grasp:
+    """A grasp in image pixels (x = column, y = row, origin at the top-left pixel's centre).
+
+    ``p1``/``p2`` are the contacts, ``angle_rad`` the closing axis p1 -> p2 mod pi,
+    ``width_px`` the jaw gap at contact, ``cost`` the paper's cost (acceptable <= 0.7),
+    ``features`` its terms, ``level`` the quadtree level it was found at.
+    """
+
+    p1: Point
+    p2: Point
+    center: Point
+    angle_rad: float
+    width_px: float
+    cost: float
+    level: int
+    part_index: int
+    features: dict[str, float]
+
+    @staticmethod
+    def from_dict(d: dict[str, Any]) -> Grasp:
+        """Parse a reply's grasp object."""
+        try:
+            return Grasp(
+                p1=_point(d["p1"], "p1"),
+                p2=_point(d["p2"], "p2"),
+                center=_point(d["center"], "center"),
+                angle_rad=float(d["angle_rad"]),
+                width_px=float(d["width_px"]),
+                cost=float(d["cost"]),
+                level=int(d["level"]),
+                part_index=int(d["part_index"]),
+                features={k: float(v) for k, v in d["features"].items()},
+            )
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise ProtocolError(f"malformed grasp in reply: {exc!r}") from exc
+
+
+@dataclass(frozen=True)
+class PartResult:
+    """One part the service found: stable ``index``, ``centroid``, ``area_px``, ``bbox``
+    (x, y, w, h) and its best grasp (None if none is acceptable)."""
+
+    index: int
+    centroid: Point
+    area_px: float
+    bbox: tuple[int, int, int, int]
+    grasp: Grasp | None
+
+    @staticmethod
+    def from_dict(d: dict[str, Any]) -> PartResult:
+        """Parse a reply's part object."""
+        try:
+            x, y, w, h = (int(v) for v in d["bbox"])
+            return PartResult(
+                index=int(d["index"]),
+                centroid=_point(d["centroid"], "centroid"),
+                area_px=float(d["area_px"]),
+                bbox=(x, y, w, h),
+                grasp=None if d.get("grasp") is None else Grasp.from_dict(d["grasp"]),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ProtocolError(f"malformed part in reply: {exc!r}") from exc
+
+
+@dataclass(frozen=True)
+class PlanReply:
+    """A successful plan reply.
+
+    ``status`` is ``"ok"``, ``"no_grasp"`` (parts, but none graspable) or ``"no_part"``;
+    ``grasp`` is the best grasp (None unless ok). ``timing_ms`` holds the service's
+    ``decode``, ``plan`` and ``encode`` figures beside the planner's own. ``raw`` is the whole
+    reply object.
+    """
+
+    status: str
+    grasp: Grasp | None
+    parts: tuple[PartResult, ...]
+    request_id: str | None
+    camera: str
+    frame_id: int
+    stamp_ns: int
+    service_id: str
+    timing_ms: dict[str, float]
+    raw: dict[str, Any]
+
+    @staticmethod
+    def from_dict(d: dict[str, Any]) -> PlanReply:
+        """Parse a reply object (ProtocolError if it is malformed)."""
+        try:
+            return PlanReply(
+                status=str(d["status"]),
+                grasp=None if d.get("grasp") is None else Grasp.from_dict(d["grasp"]),
+                parts=tuple(PartResult.from_dict(p) for p in d["parts"]),
+                request_id=d.get("request_id"),
+                camera=str(d["camera"]),
+                frame_id=int(d["frame_id"]),
+                stamp_ns=int(d["stamp_ns"]),
+                service_id=str(d["service_id"]),
+                timing_ms={k: float(v) for k, v in d["timing_ms"].items()},
+                raw=d,
+            )
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise ProtocolError(f"malformed plan reply: {exc!r}") from exc

@@ -1,0 +1,53 @@
+# quadgrasp demo cell: a Zenoh router, one grasp service and one camera replaying demo frames.
+#   docker compose -f docker/compose.yaml up --build
+# See docker/README.md.
+name: quadgrasp
+
+# One image for the service and the camera (the camera overrides the entrypoint).
+x-quadgrasp-build: &quadgrasp-build
+  context: ..
+  dockerfile: docker/Dockerfile
+
+services:
+  zenohd:
+    image: eclipse/zenoh:1.10.0
+    init: true
+    restart: unless-stopped
+    command: ["-c", "/etc/zenoh/zenohd.json5"]
+    volumes:
+      - ./zenohd.json5:/etc/zenoh/zenohd.json5:ro
+    ports:
+      - "7447:7447/tcp"   # clients on the host connect to tcp/127.0.0.1:7447
+
+  grasp-service:
+    build: *quadgrasp-build
+    image: quadgrasp:dev
+    restart: unless-stopped
+    depends_on:
+      - zenohd
+    command: ["--config", "/etc/quadgrasp/service.toml"]
+    volumes:
+      - ./service.toml:/etc/quadgrasp/service.toml:ro
+    environment:
+      QUADGRASP_CELL: cell0
+    # The image's probe expects a peer listening on 127.0.0.1:7447; this service is a client
+    # of zenohd, so ask through the router instead.
+    healthcheck:
+      test: ["CMD-SHELL", "grasp-client health --connect tcp/zenohd:7447 --cell $${QUADGRASP_CELL} --timeout 3"]
+      interval: 30s
+      timeout: 10s
+      start_period: 15s
+      retries: 3
+
+  camera:
+    build: *quadgrasp-build
+    image: quadgrasp:dev
+    restart: unless-stopped
+    depends_on:
+      - zenohd
+    entrypoint: ["grasp-client"]
+    # --loop: replay the demo frames forever (without it publish exits after one pass).
+    command: ["publish", "/data/demo", "--camera", "cam0", "--fps", "10",
+              "--connect", "tcp/zenohd:7447", "--cell", "cell0", "--loop"]
+    healthcheck:
+      disable: true

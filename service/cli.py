@@ -1,0 +1,99 @@
+"""``grasp-service`` (also ``python -m service``): run the grasp service until SIGINT/SIGTERM."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+
+from service.config import ServiceConfig
+from service.errors import ConfigError
+from service.server import GraspService
+
+LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s %(message)s"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line interface (every option overrides the TOML file)."""
+    p = argparse.ArgumentParser(prog="grasp-service", description=__doc__)
+    p.add_argument("--config", type=Path, help="TOML file ([zenoh] and [service] tables)")
+    p.add_argument("--mode", choices=["peer", "client"], help="zenoh mode (default peer)")
+    p.add_argument(
+        "--listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="listen endpoint, repeatable (default tcp/127.0.0.1:7447)",
+    )
+    p.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="connect endpoint (a router or peer), repeatable",
+    )
+    p.add_argument("--cell", help="cell name (default cell0)")
+    p.add_argument("--prefix", help="key prefix (default quadgrasp)")
+    p.add_argument("--service-id", help="this instance's id (default svc-<host>-<pid>)")
+    p.add_argument("--workers", type=int, help="planning threads (default 2)")
+    p.add_argument("--queue-depth", type=int, help="queued queries before 'busy' (default 16)")
+    p.add_argument("--frames-per-camera", type=int, help="frames kept per camera (default 8)")
+    p.add_argument(
+        "--check-config",
+        action="store_true",
+        help="validate the configuration, print it as JSON and exit",
+    )
+    p.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
+    return p
+
+
+def load_config(args: argparse.Namespace) -> ServiceConfig:
+    """The configuration from the file and the options."""
+    return ServiceConfig.load(
+        args.config,
+        mode=args.mode,
+        listen=args.listen,
+        connect=args.connect,
+        cell=args.cell,
+        prefix=args.prefix,
+        service_id=args.service_id,
+        workers=args.workers,
+        queue_depth=args.queue_depth,
+        frames_per_camera=args.frames_per_camera,
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point: 0 after a clean shutdown, 2 on a configuration error."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format=LOG_FORMAT, stream=sys.stderr)
+    try:
+        config = load_config(args)
+    except ConfigError as exc:
+        print(f"grasp-service: {exc}", file=sys.stderr)
+        return 2
+    if args.check_config:
+        print(json.dumps(config.to_dict(), indent=2))
+        return 0
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: object) -> None:
+        logging.getLogger("service").info("signal=%s stopping", signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    service = GraspService(config)
+    service.start()
+    try:
+        stop.wait()
+    finally:
+        service.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,100 @@
+"""One plan request, start to finish: decode, call the planner, encode the reply.
+
+No Zenoh here: bytes in, reply bytes out, or a :class:`~service.errors.RequestError` that the
+server turns into an error reply. This is the only place planner errors become wire errors.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from typing import Any
+
+from quadgrasp_client.errors import ProtocolError
+from quadgrasp_client.protocol import PROTOCOL_VERSION, PlanRequest
+
+from planner_core import Gripper, PlannerConfig, PlannerError, plan_grasp
+from service.config import ServiceConfig
+from service.decode import decode_frame
+from service.errors import RequestError
+from service.frames import FrameStore, StoredFrame
+
+
+def _planner_settings(req: PlanRequest) -> tuple[Gripper, PlannerConfig]:
+    """The request's gripper and config overrides, validated by the planner's own types."""
+    try:
+        return Gripper.from_dict(req.gripper), PlannerConfig.from_dict(req.config)
+    except (PlannerError, TypeError) as exc:
+        raise RequestError("bad_request", str(exc)) from exc
+
+
+def _select_part(reply: dict[str, Any], index: int) -> None:
+    """Keep only the part with this index (in place)."""
+    parts = [p for p in reply["parts"] if p["index"] == index]
+    if not parts:
+        have = sorted(p["index"] for p in reply["parts"])
+        raise RequestError("bad_request", f"no part with index {index}; parts: {have}")
+    part = parts[0]
+    reply["parts"] = parts
+    reply["grasp"] = part["grasp"]
+    reply["levels"] = part["levels"]
+    reply["status"] = "ok" if part["grasp"] is not None else "no_grasp"
+
+
+def handle_plan(
+    payload: bytes | None, attachment: bytes | None, *, store: FrameStore, config: ServiceConfig
+) -> tuple[bytes, dict[str, Any]]:
+    """Answer one plan query.
+
+    Returns
+    -------
+    (bytes, dict)
+        The reply's UTF-8 JSON and the same as a dict.
+
+    Raises
+    ------
+    RequestError
+        With the wire code: ``bad_request``, ``unknown_camera``, ``frame_not_found``,
+        ``bad_image``, ``too_large`` or ``planner_error``.
+    """
+    t0 = time.perf_counter()
+    try:
+        req = PlanRequest.from_json(payload)
+    except ProtocolError as exc:
+        raise RequestError(exc.code, str(exc)) from exc
+    gripper, planner_config = _planner_settings(req)
+    if req.image is not None:
+        if not attachment:
+            raise RequestError(
+                "bad_request",
+                "request.image is set but the query carries no attachment with the image bytes",
+            )
+        frame = StoredFrame(attachment, req.image)
+    else:
+        frame = store.get(req.camera, req.frame_id)
+    image = decode_frame(
+        frame.data, frame.info, max_bytes=config.max_frame_bytes, max_pixels=config.max_frame_pixels
+    )
+    t1 = time.perf_counter()
+    try:
+        result = plan_grasp(image, gripper=gripper, config=planner_config)
+    except PlannerError as exc:
+        raise RequestError("planner_error", str(exc)) from exc
+    t2 = time.perf_counter()
+    reply = result.to_dict()
+    if req.part is not None:
+        _select_part(reply, req.part)
+    reply.update(
+        v=PROTOCOL_VERSION,
+        request_id=req.request_id,
+        camera=req.camera,
+        frame_id=frame.info.frame_id,
+        stamp_ns=frame.info.stamp_ns,
+        service_id=config.service_id,
+    )
+    timing = reply["timing_ms"]
+    timing["decode"] = (t1 - t0) * 1e3
+    timing["plan"] = (t2 - t1) * 1e3
+    # Building the reply; the JSON serialisation that follows cannot time itself.
+    timing["encode"] = (time.perf_counter() - t2) * 1e3
+    return json.dumps(reply).encode(), reply

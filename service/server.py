@@ -1,0 +1,283 @@
+"""The grasp service on Zenoh: frames in, plan queries answered, health, liveliness, results.
+
+Threads: Zenoh's own callback thread stores frames (cheap) and answers health queries; one
+dispatcher takes plan queries from a FIFO channel and hands them to a bounded queue, answering
+``busy`` at once when it is full; ``workers`` threads plan and reply. Every query is dropped
+right after its reply, so callers never wait for a timeout.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+import traceback
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+from quadgrasp_client.errors import ProtocolError
+from quadgrasp_client.protocol import PROTOCOL_VERSION, FrameInfo, Keys, error_payload
+from quadgrasp_client.session import open_session
+
+from service.config import ServiceConfig
+from service.errors import RequestError
+from service.frames import FrameStore, StoredFrame
+from service.handler import handle_plan
+
+_log = logging.getLogger("service.server")
+
+
+def _request_id_of(payload: bytes | None) -> str | None:
+    """The request_id of a request, if it is readable at all (for error results)."""
+    try:
+        obj = json.loads(payload or b"")
+    except (ValueError, RecursionError):
+        return None
+    rid = obj.get("request_id") if isinstance(obj, dict) else None
+    return rid if isinstance(rid, str) and len(rid) <= 128 else None
+
+
+@dataclass
+class _Job:
+    """A plan query taken off the channel, with its bytes already read."""
+
+    query: zenoh.Query
+    payload: bytes | None
+    attachment: bytes | None
+    received: float
+
+
+class _Counters:
+    """Thread-safe service statistics (reported by the health queryable)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.plans_served = 0
+        self.errors: dict[str, int] = {}
+        self.busy = 0
+        self.bad_frames = 0
+
+    def served(self) -> None:
+        """One successful plan."""
+        with self._lock:
+            self.plans_served += 1
+
+    def error(self, code: str) -> None:
+        """One error reply."""
+        with self._lock:
+            self.errors[code] = self.errors.get(code, 0) + 1
+            if code == "busy":
+                self.busy += 1
+
+    def bad_frame(self) -> None:
+        """One camera frame refused."""
+        with self._lock:
+            self.bad_frames += 1
+
+    def snapshot(self) -> dict[str, Any]:
+        """The figures as a dict."""
+        with self._lock:
+            return {
+                "plans_served": self.plans_served,
+                "errors": sum(self.errors.values()),
+                "errors_by_code": dict(self.errors),
+                "busy": self.busy,
+                "bad_frames": self.bad_frames,
+            }
+
+
+class GraspService:
+    """The service. ``start()`` joins Zenoh and begins serving; ``stop()`` leaves cleanly.
+
+    Examples
+    --------
+    >>> svc = GraspService(ServiceConfig())  # doctest: +SKIP
+    >>> svc.start(); ...; svc.stop()
+    """
+
+    def __init__(self, config: ServiceConfig) -> None:
+        self.config = config
+        self.keys = Keys(config.cell, config.prefix)
+        self.store = FrameStore(config.frames_per_camera)
+        self.counters = _Counters()
+        self._jobs: queue.Queue[_Job | None] = queue.Queue(maxsize=config.queue_depth)
+        self._threads: list[threading.Thread] = []
+        self._started = 0.0
+        self._session: zenoh.Session | None = None
+        self._declared: list[Any] = []
+
+    # -- lifecycle -------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Open the session, declare everything, start the threads."""
+        cfg = self.config
+        self._started = time.monotonic()
+        self._session = session = open_session(
+            mode=cfg.zenoh.mode, connect=cfg.zenoh.connect, listen=cfg.zenoh.listen
+        )
+        self._plan_queryable = session.declare_queryable(
+            self.keys.plan(cfg.service_id), zenoh.handlers.FifoChannel(4 * cfg.queue_depth)
+        )
+        self._declared += [
+            session.declare_subscriber(self.keys.cameras, self._on_frame),
+            session.declare_queryable(self.keys.health(cfg.service_id), self._on_health),
+            self._plan_queryable,
+        ]
+        self._results = session.declare_publisher(self.keys.result)
+        self._threads = [threading.Thread(target=self._dispatch, name="plan-dispatch", daemon=True)]
+        self._threads += [
+            threading.Thread(target=self._work, name=f"plan-worker-{i}", daemon=True)
+            for i in range(cfg.workers)
+        ]
+        for t in self._threads:
+            t.start()
+        # The token goes last: a client that sees it can query at once.
+        self._token = session.liveliness().declare_token(self.keys.service(cfg.service_id))
+        _log.info(
+            "started service_id=%s cell=%s mode=%s listen=%s connect=%s workers=%d queue_depth=%d",
+            cfg.service_id,
+            cfg.cell,
+            cfg.zenoh.mode,
+            ",".join(cfg.zenoh.listen),
+            ",".join(cfg.zenoh.connect),
+            cfg.workers,
+            cfg.queue_depth,
+        )
+
+    def stop(self) -> None:
+        """Withdraw the token, stop taking queries, finish the queued ones, close."""
+        if self._session is None:
+            return
+        self._token.undeclare()
+        for entity in reversed(self._declared):
+            try:
+                entity.undeclare()
+            except zenoh.ZError:
+                _log.debug("undeclare failed", exc_info=True)
+        for t in self._threads:
+            t.join(timeout=10.0)
+        self._results.undeclare()
+        self._session.close()
+        self._session = None
+        _log.info(
+            "stopped service_id=%s %s",
+            self.config.service_id,
+            " ".join(f"{k}={v}" for k, v in self.counters.snapshot().items()),
+        )
+
+    # -- frames and health (Zenoh callback thread) ---------------------------------------
+
+    def _on_frame(self, sample: zenoh.Sample) -> None:
+        """Store a camera frame; refuse (and count) malformed ones."""
+        try:
+            camera = self.keys.camera_of(str(sample.key_expr))
+            att = sample.attachment
+            info = FrameInfo.from_json(None if att is None else att.to_bytes())
+            data = sample.payload.to_bytes()
+            if len(data) > self.config.max_frame_bytes:
+                raise ProtocolError(f"frame of {len(data)} bytes exceeds max_frame_bytes")
+            if info.raw_size is not None and len(data) != info.raw_size:
+                raise ProtocolError(
+                    f"{info.encoding} {info.width}x{info.height} needs "
+                    f"{info.raw_size} bytes, got {len(data)}"
+                )
+        except ProtocolError as exc:
+            self.counters.bad_frame()
+            _log.warning("frame refused key=%s reason=%s", sample.key_expr, exc)
+            return
+        self.store.put(camera, StoredFrame(data, info))
+
+    def health(self) -> dict[str, Any]:
+        """What the health queryable answers."""
+        return {
+            "v": PROTOCOL_VERSION,
+            "service_id": self.config.service_id,
+            "cell": self.config.cell,
+            "uptime_s": time.monotonic() - self._started,
+            "frames_received": self.store.received,
+            **self.counters.snapshot(),
+            "queued": self._jobs.qsize(),
+            "config": self.config.to_dict(),
+        }
+
+    def _on_health(self, query: zenoh.Query) -> None:
+        """Answer a health query."""
+        with query:
+            query.reply(self.keys.health(self.config.service_id), json.dumps(self.health()))
+
+    # -- plan queries ------------------------------------------------------------------
+
+    def _dispatch(self) -> None:
+        """Move plan queries from the Zenoh channel to the bounded work queue."""
+        try:
+            for query in self._plan_queryable.handler:
+                payload = query.payload.to_bytes() if query.payload is not None else None
+                att = query.attachment.to_bytes() if query.attachment is not None else None
+                job = _Job(query, payload, att, time.perf_counter())
+                try:
+                    self._jobs.put_nowait(job)
+                except queue.Full:
+                    self._reply_error(
+                        job,
+                        "busy",
+                        f"{self.config.queue_depth} queries already "
+                        "queued; retry later or on another replica",
+                    )
+        except Exception:
+            _log.exception("plan dispatcher failed")
+        finally:
+            for _ in range(self.config.workers):
+                self._jobs.put(None)
+
+    def _work(self) -> None:
+        """Plan queued queries until told to stop."""
+        while (job := self._jobs.get()) is not None:
+            try:
+                reply, body = handle_plan(
+                    job.payload, job.attachment, store=self.store, config=self.config
+                )
+            except RequestError as exc:
+                self._reply_error(job, exc.code, exc.message)
+                continue
+            except Exception as exc:  # a bug: answer, log, keep serving
+                _log.error("internal error: %s\n%s", exc, traceback.format_exc())
+                self._reply_error(job, "internal", f"{type(exc).__name__}: {exc}")
+                continue
+            self._reply_ok(job, reply, body)
+
+    def _reply_ok(self, job: _Job, reply: bytes, body: dict[str, Any]) -> None:
+        """Send a plan reply and publish it for monitors."""
+        with job.query as query:
+            query.reply(self.keys.plan(self.config.service_id), reply)
+        self.counters.served()
+        self._results.put(reply)
+        grasp = body.get("grasp")
+        _log.info(
+            "plan ok request_id=%s camera=%s frame_id=%s status=%s cost=%s ms=%.2f",
+            body.get("request_id"),
+            body.get("camera"),
+            body.get("frame_id"),
+            body.get("status"),
+            None if grasp is None else f"{grasp['cost']:.3f}",
+            (time.perf_counter() - job.received) * 1e3,
+        )
+
+    def _reply_error(self, job: _Job, code: str, message: str) -> None:
+        """Send an error reply (and publish it for monitors)."""
+        with job.query as query:
+            query.reply_err(error_payload(code, message))
+        self.counters.error(code)
+        self._results.put(
+            json.dumps(
+                {
+                    "v": PROTOCOL_VERSION,
+                    "service_id": self.config.service_id,
+                    "request_id": _request_id_of(job.payload),
+                    "error": {"code": code, "message": message},
+                }
+            )
+        )
+        _log.info("plan error code=%s message=%s", code, message[:200])

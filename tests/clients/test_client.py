@@ -1,0 +1,211 @@
+"""The client library: discovery, timeouts, typed errors, the CLI, and wire decoding."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import zenoh
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from quadgrasp_client import (
+    AsyncGraspClient,
+    CameraPublisher,
+    GraspClient,
+    GraspTimeout,
+    ProtocolError,
+    QuadgraspError,
+    ServiceUnavailable,
+)
+from quadgrasp_client.protocol import FrameInfo, Keys, PlanRequest, check_name
+from quadgrasp_client.session import open_session
+
+from planner_core.scenes import demo_scene
+from tests.conftest import ServiceProcess, free_port
+
+
+def test_no_service_is_a_typed_error_within_the_timeout() -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    peer = open_session(mode="peer", connect=[], listen=[endpoint])
+    try:
+        with GraspClient(connect=[endpoint], timeout_s=0.5) as client:
+            t0 = time.monotonic()
+            with pytest.raises(ServiceUnavailable):
+                client.plan("cam0")
+            assert time.monotonic() - t0 < 3
+    finally:
+        peer.close()
+
+
+def test_a_service_that_never_answers_times_out() -> None:
+    """A live token and a queryable that keeps its queries unanswered (not a mock: a real
+    Zenoh peer that is simply stuck)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    peer = open_session(mode="peer", connect=[], listen=[endpoint])
+    keys = Keys("cell0")
+    held: list[zenoh.Query] = []
+    queryable = peer.declare_queryable(keys.plan("stuck"), held.append)
+    token = peer.liveliness().declare_token(keys.service("stuck"))
+    try:
+        with GraspClient(connect=[endpoint], timeout_s=0.5) as client:
+            client.wait_for_service(5)
+            t0 = time.monotonic()
+            with pytest.raises(GraspTimeout):
+                client.plan("cam0")
+            assert time.monotonic() - t0 < 3
+
+        async def run() -> None:
+            async with AsyncGraspClient(connect=[endpoint], timeout_s=0.5) as client:
+                with pytest.raises(GraspTimeout):
+                    await client.plan("cam0")
+
+        asyncio.run(run())
+    finally:
+        token.undeclare()
+        queryable.undeclare()
+        held.clear()
+        peer.close()
+
+
+def test_cli_publish_plan_and_health(service: ServiceProcess, tmp_path: Path) -> None:
+    png = tmp_path / "part.png"
+    cv2.imwrite(str(png), np.asarray(demo_scene("hexagon").image))
+    base = [sys.executable, "-m", "quadgrasp_client.cli"]
+    common = ["--connect", service.endpoint, "--cell", "cell0", "--timeout", "10"]
+    pub = subprocess.run(
+        [*base, "publish", str(png), "--camera", "cam0", *common],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert pub.returncode == 0, pub.stderr
+    assert "frame_id=0" in pub.stdout
+    out = None
+    for _ in range(50):
+        out = subprocess.run(
+            [*base, "plan", "--camera", "cam0", "--json", *common],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
+        )
+        if out.returncode != 3:  # unknown_camera until the frame has arrived
+            break
+        time.sleep(0.1)
+    assert out is not None
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["status"] == "ok"
+    text = subprocess.run(
+        [*base, "plan", "--camera", "cam0", *common, "--image", str(png)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert text.returncode == 0, text.stderr
+    assert text.stdout.startswith("status: ok")
+    bad = subprocess.run(
+        [*base, "plan", "--camera", "nocam", *common],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert bad.returncode == 3
+    assert "unknown_camera" in bad.stderr
+    health = subprocess.run(
+        [*base, "health", *common], capture_output=True, text=True, timeout=60, check=False
+    )
+    assert health.returncode == 0, health.stderr
+    assert json.loads(health.stdout)["service_id"] == "svc-test"
+
+
+def test_publisher_frame_ids_count_up(service: ServiceProcess) -> None:
+    img = np.asarray(demo_scene("circle").image)
+    with CameraPublisher("cam9", connect=[service.endpoint], first_frame_id=5) as cam:
+        assert cam.publish(img).frame_id == 5
+        assert cam.publish(img).frame_id == 6
+        assert cam.publish(img, frame_id=100).frame_id == 100
+        assert cam.publish(img).frame_id == 101
+        with pytest.raises(ProtocolError):
+            cam.publish(img.astype(np.float32))  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("name", ["", "a/b", "*", "a b", "$x", "cam?", "x" * 65, 7, None])
+def test_names_that_could_widen_a_key_are_refused(name: object) -> None:
+    with pytest.raises(ProtocolError):
+        check_name("camera", name)
+    with pytest.raises(QuadgraspError):
+        GraspClient(
+            str(name) if name is not None else "a/b", connect=["tcp/127.0.0.1:1"], timeout_s=0.1
+        )
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=300))
+def test_request_decoding_never_fails_untyped(data: bytes) -> None:
+    try:
+        req = PlanRequest.from_json(data)
+    except ProtocolError as exc:
+        code = exc.code
+    else:
+        code = "ok"
+        assert check_name("camera", req.camera) == req.camera
+    assert code in {"ok", "bad_request", "bad_image"}
+
+
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(max_size=8),
+    lambda inner: (
+        st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=8), inner, max_size=3)
+    ),
+    max_leaves=10,
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.dictionaries(
+        st.sampled_from(
+            ["v", "camera", "frame_id", "part", "gripper", "config", "request_id", "image", "extra"]
+        ),
+        json_values,
+    )
+)
+def test_request_objects_are_validated_or_refused(obj: dict[str, object]) -> None:
+    try:
+        req = PlanRequest.from_json(json.dumps(obj).encode())
+    except ProtocolError:
+        return
+    # Anything accepted round-trips through the encoder.
+    assert PlanRequest.from_json(req.to_json()) == req
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.dictionaries(
+        st.sampled_from(["encoding", "width", "height", "frame_id", "stamp_ns", "x"]), json_values
+    )
+)
+def test_frame_attachments_are_validated_or_refused(obj: dict[str, object]) -> None:
+    try:
+        info = FrameInfo.from_json(json.dumps(obj).encode())
+    except ProtocolError as exc:
+        code = exc.code
+    else:
+        code = "ok"
+        assert FrameInfo.from_json(info.to_json()) == info
+        if info.raw_size is not None:
+            assert info.width is not None
+            assert info.height is not None
+            assert 1 <= info.width <= 32768
+            assert 1 <= info.height <= 32768
+    assert code in {"ok", "bad_image"}
