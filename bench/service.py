@@ -21,6 +21,14 @@ Only loopback addresses and free ports are used; multicast scouting is off every
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
+# Run as a script, this file's folder comes first on sys.path, and its name would shadow the
+# `service` package it benchmarks.
+if sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
+    del sys.path[0]
+
 import argparse
 import importlib.metadata
 import json
@@ -28,7 +36,6 @@ import math
 import os
 import platform
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -59,6 +66,7 @@ from quadgrasp_client.protocol import FrameInfo, PlanRequest, parse_reply
 from quadgrasp_client.session import open_session
 
 from planner_core.scenes import demo_scene
+from service.process import ServiceProcess, free_port, start_service
 
 CELL = "cell0"
 CAMERA = "cam0"
@@ -100,13 +108,6 @@ finally:
 """
 
 
-def free_port() -> int:
-    """A TCP port free on 127.0.0.1 right now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def pct(values: list[float], q: float) -> float:
     """The q-th percentile (0..100) by linear interpolation; NaN for no values."""
     if not values:
@@ -140,7 +141,7 @@ def summary(values: list[float]) -> dict[str, float | int]:
 
 @dataclass
 class Proc:
-    """A child process, how to reach it, and where it logs."""
+    """The echo child process, how to reach it, and where it logs."""
 
     proc: subprocess.Popen[bytes]
     endpoint: str
@@ -152,55 +153,6 @@ class Proc:
             return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-n:])
         except OSError:
             return ""
-
-
-def start_service(tmp: Path) -> Proc:
-    """``python -m service`` on a free loopback port; returns once its token is visible."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    log_path = tmp / "service.log"
-    with log_path.open("wb") as log:
-        proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "service",
-                "--listen",
-                endpoint,
-                "--service-id",
-                SERVICE_ID,
-                "--cell",
-                CELL,
-            ],
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
-        )
-    svc = Proc(proc, endpoint, log_path)
-    deadline = time.monotonic() + 60
-    try:
-        with GraspClient(CELL, connect=[endpoint], timeout_s=30) as client:
-            while SERVICE_ID not in client.services():
-                if proc.poll() is not None:
-                    raise RuntimeError(f"service exited with {proc.returncode}:\n{svc.log_tail()}")
-                if time.monotonic() > deadline:
-                    raise RuntimeError(f"service did not come up:\n{svc.log_tail()}")
-                time.sleep(0.05)
-    except BaseException:
-        stop_service(svc)
-        raise
-    return svc
-
-
-def stop_service(svc: Proc, timeout_s: float = 20.0) -> int:
-    """SIGINT and wait (kill if it hangs); its exit code."""
-    if svc.proc.poll() is None:
-        svc.proc.send_signal(signal.SIGINT)
-    try:
-        return svc.proc.wait(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        svc.proc.kill()
-        return svc.proc.wait()
 
 
 def start_echo(tmp: Path) -> Proc:
@@ -241,10 +193,10 @@ def stop_echo(echo: Proc, timeout_s: float = 10.0) -> int:
 
 
 @contextmanager
-def processes(tmp: Path) -> Iterator[tuple[Proc, Proc, dict[str, Any]]]:
+def processes(tmp: Path) -> Iterator[tuple[ServiceProcess, Proc, dict[str, Any]]]:
     """The service and the echo process, both stopped at the end whatever happens."""
     exits: dict[str, Any] = {"service": None, "echo": None}
-    svc = start_service(tmp)
+    svc = start_service(service_id=SERVICE_ID, cell=CELL, log_path=tmp / "service.log")
     try:
         echo = start_echo(tmp)
         try:
@@ -254,9 +206,9 @@ def processes(tmp: Path) -> Iterator[tuple[Proc, Proc, dict[str, Any]]]:
             if exits["echo"] != 0:
                 exits["echo_log_tail"] = echo.log_tail()
     finally:
-        exits["service"] = stop_service(svc)
+        exits["service"] = svc.stop()
         if exits["service"] != 0:
-            exits["service_log_tail"] = svc.log_tail()
+            exits["service_log_tail"] = "\n".join(svc.log().splitlines()[-30:])
 
 
 # -- measurements ------------------------------------------------------------------------------
@@ -638,6 +590,7 @@ def run(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
             health = client.health(SERVICE_ID)
             reply_json = json.dumps(client.plan(CAMERA).raw).encode()
     costs = local_costs(reply_json)
+    assert svc.log_path is not None
     dwell_by_id = read_dwell(svc.log_path)
     add_dwell(case1, dwell_by_id)
     add_dwell(case2, dwell_by_id)

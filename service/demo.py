@@ -13,23 +13,20 @@ import argparse
 import json
 import logging
 import math
-import os
-import signal
-import socket
-import subprocess
-import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
 
 import cv2
 import numpy as np
-from quadgrasp_client import CameraPublisher, GraspClient, QuadgraspError
+from quadgrasp_client import CameraPublisher, GraspClient, UnknownCamera
 
 from planner_core import Gripper, TraceRecorder, plan_grasp
 from planner_core.overlay import draw_overlay
 from planner_core.result import strip_timing
 from planner_core.scenes import Scene, make_part, render_scene
+from service.process import start_service
+from service.summary import summarize
 
 _log = logging.getLogger("service.demo")
 DEMO_FRAME = Path(__file__).parent / "data" / "demo_tray.png"
@@ -46,30 +43,6 @@ def demo_tray(*, seed: int = 0) -> Scene:
     return render_scene(parts, light_gradient=0.4, noise_sigma=3.0, blur_sigma_px=0.8, seed=seed)
 
 
-def free_port() -> int:
-    """A TCP port free on 127.0.0.1 right now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _summary(reply: dict[str, object]) -> str:
-    """The grasps, one line a part."""
-    lines = [f"status: {reply['status']}  service: {reply['service_id']}"]
-    for part in reply["parts"]:  # type: ignore[attr-defined]
-        g = part["grasp"]
-        if g is None:
-            lines.append(f"  part #{part['index']}: no acceptable grasp")
-            continue
-        lines.append(
-            f"  part #{part['index']}: p1=({g['p1'][0]:.1f}, {g['p1'][1]:.1f}) "
-            f"p2=({g['p2'][0]:.1f}, {g['p2'][1]:.1f}) width={g['width_px']:.1f}px "
-            f"angle={math.degrees(g['angle_rad']):.1f}deg cost={g['cost']:.3f} "
-            f"level={g['level']}"
-        )
-    return "\n".join(lines)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the demo; returns the exit code (0 when a grasp was found)."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s %(message)s")
@@ -77,17 +50,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default out)")
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    service = subprocess.Popen(
-        [sys.executable, "-m", "service", "--listen", endpoint, "--service-id", "demo"],
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
+    svc = start_service(service_id="demo", cell="cell0")
     try:
         with (
-            GraspClient("cell0", connect=[endpoint], timeout_s=10.0) as client,
-            CameraPublisher("cam0", cell="cell0", connect=[endpoint]) as camera,
+            GraspClient("cell0", connect=[svc.endpoint], timeout_s=10.0) as client,
+            CameraPublisher("cam0", cell="cell0", connect=[svc.endpoint]) as camera,
         ):
-            client.wait_for_service(timeout_s=30.0)
             info = camera.publish_file(DEMO_FRAME)
             _log.info("published %s frame_id=%d", DEMO_FRAME.name, info.frame_id)
             reply = None
@@ -95,18 +63,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                 try:
                     reply = client.plan("cam0")
                     break
-                except QuadgraspError as exc:
-                    if getattr(exc, "code", None) != "unknown_camera":
-                        raise
+                except UnknownCamera:
                     time.sleep(0.05)
             if reply is None:
                 _log.error("the service never received the demo frame")
                 return 1
     finally:
-        service.send_signal(signal.SIGINT)
-        code = service.wait(timeout=30)
-        _log.info("service stopped exit_code=%d", code)
-    print(_summary(reply.raw))
+        _log.info("service stopped exit_code=%d", svc.stop())
+    print(summarize(reply.raw))
     (args.out / "result.json").write_text(json.dumps(reply.raw, indent=2) + "\n")
     image = np.ascontiguousarray(cv2.imread(str(DEMO_FRAME), cv2.IMREAD_UNCHANGED), np.uint8)
     gripper, trace = Gripper(), TraceRecorder()

@@ -14,8 +14,9 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from planner_core import Gripper, PlannerConfig, PlannerError, PlanResult, TraceRecorder, plan_grasp
+from planner_core import Gripper, PlannerConfig, PlannerError, TraceRecorder, plan_grasp
 from planner_core.overlay import draw_overlay
+from service.summary import summarize
 
 _log = logging.getLogger("service.plan_cli")
 
@@ -82,27 +83,6 @@ def read_image(path: Path) -> NDArray[np.uint8] | None:
     return cast(NDArray[np.uint8], image)
 
 
-def _summary(result: PlanResult) -> str:
-    """A few human-readable lines."""
-    lines = [
-        f"status: {result.status}  parts: {len(result.parts)}  "
-        f"time: {result.timing.total_ms:.2f} ms"
-    ]
-    for part in result.parts:
-        g = part.grasp
-        if g is None:
-            lines.append(
-                f"  part #{part.index}: no acceptable grasp (levels 1..{len(part.levels)})"
-            )
-            continue
-        lines.append(
-            f"  part #{part.index}: p1=({g.p1[0]:.1f}, {g.p1[1]:.1f}) "
-            f"p2=({g.p2[0]:.1f}, {g.p2[1]:.1f}) width={g.width_px:.1f}px "
-            f"angle={np.degrees(g.angle_rad):.1f}deg cost={g.cost:.3f} level={g.level}"
-        )
-    return "\n".join(lines)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the process exit code (0 ok or no grasp, 2 bad input)."""
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
@@ -119,7 +99,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except PlannerError as exc:
         print(f"grasp-plan: {exc}", file=sys.stderr)
         return 2
-    print(json.dumps(result.to_dict(), indent=2) if args.json else _summary(result))
+    print(json.dumps(result.to_dict(), indent=2) if args.json else summarize(result.to_dict()))
     if args.overlay:
         args.overlay.parent.mkdir(parents=True, exist_ok=True)
         canvas = draw_overlay(image, result, gripper=gripper, trace=trace)

@@ -33,7 +33,7 @@ from quadgrasp_client.session import open_session
 from planner_core import plan_grasp
 from planner_core.result import strip_timing
 from planner_core.scenes import demo_scene, make_part, render_scene
-from tests.conftest import ServiceProcess, start_service
+from tests.conftest import ServiceProcess, start_service_in
 
 
 def _image(shape: str = "u_shape", **kw: float) -> np.ndarray:
@@ -140,7 +140,7 @@ def _raw_get(
 def test_every_error_code_from_real_bad_requests(tmp_path: Path) -> None:
     cfg = tmp_path / "small.toml"
     cfg.write_text("[service]\nmax_frame_bytes = 200000\n")
-    svc = start_service(tmp_path, "--config", str(cfg))
+    svc = start_service_in(tmp_path, "--config", str(cfg))
     try:
         img = _image()
         with (
@@ -203,7 +203,7 @@ def test_every_error_code_from_real_bad_requests(tmp_path: Path) -> None:
 
 
 def test_busy_when_the_queue_is_full(tmp_path: Path) -> None:
-    svc = start_service(tmp_path, "--workers", "1", "--queue-depth", "1")
+    svc = start_service_in(tmp_path, "--workers", "1", "--queue-depth", "1")
     try:
         big = np.ascontiguousarray(demo_scene("merged_ellipses", size_hw=(960, 1280)).image)
         results: list[str] = []
@@ -355,7 +355,7 @@ def test_survives_a_burst_of_garbage(service: ServiceProcess) -> None:
 
 
 def test_sigterm_stops_cleanly_and_withdraws_the_token(tmp_path: Path) -> None:
-    svc = start_service(tmp_path, service_id="svc-term")
+    svc = start_service_in(tmp_path, service_id="svc-term")
     with GraspClient(connect=[svc.endpoint]) as client:
         assert client.wait_for_service() == "svc-term"
         assert client.services() == ["svc-term"]
