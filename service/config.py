@@ -25,7 +25,7 @@ from __future__ import annotations
 import os
 import socket
 import tomllib
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -141,7 +141,3 @@ class ServiceConfig:
                     z[key] = [z[key]]
                 z[key] = tuple(z[key])
         return ServiceConfig(zenoh=ZenohSettings(**z), **s)
-
-    def with_service_id(self, service_id: str) -> ServiceConfig:
-        """A copy with another id."""
-        return replace(self, service_id=service_id)

@@ -47,14 +47,14 @@ class _ClientCore:
 
     def __init__(
         self,
-        cell: str,
+        cell: str = "cell0",
         *,
-        connect: Sequence[str],
-        mode: Mode,
-        listen: Sequence[str],
-        prefix: str,
-        timeout_s: float,
-        session: zenoh.Session | None,
+        connect: Sequence[str] = (DEFAULT_ENDPOINT,),
+        mode: Mode = "client",
+        listen: Sequence[str] = (),
+        prefix: str = DEFAULT_PREFIX,
+        timeout_s: float = 5.0,
+        session: zenoh.Session | None = None,
     ) -> None:
         if not timeout_s > 0:
             raise QuadgraspError(f"timeout_s must be > 0, got {timeout_s!r}")
@@ -208,27 +208,6 @@ class GraspClient(_ClientCore):
     ...     print(reply.grasp)
     """
 
-    def __init__(
-        self,
-        cell: str = "cell0",
-        *,
-        connect: Sequence[str] = (DEFAULT_ENDPOINT,),
-        mode: Mode = "client",
-        listen: Sequence[str] = (),
-        prefix: str = DEFAULT_PREFIX,
-        timeout_s: float = 5.0,
-        session: zenoh.Session | None = None,
-    ) -> None:
-        super().__init__(
-            cell,
-            connect=connect,
-            mode=mode,
-            listen=listen,
-            prefix=prefix,
-            timeout_s=timeout_s,
-            session=session,
-        )
-
     def wait_for_service(self, timeout_s: float | None = None) -> str:
         """Block until a service instance is alive; its id. ServiceUnavailable on timeout."""
         t = self.timeout_s if timeout_s is None else timeout_s
@@ -328,27 +307,6 @@ class AsyncGraspClient(_ClientCore):
     >>> async with AsyncGraspClient("cell0") as client:  # doctest: +SKIP
     ...     reply = await client.plan("cam0")
     """
-
-    def __init__(
-        self,
-        cell: str = "cell0",
-        *,
-        connect: Sequence[str] = (DEFAULT_ENDPOINT,),
-        mode: Mode = "client",
-        listen: Sequence[str] = (),
-        prefix: str = DEFAULT_PREFIX,
-        timeout_s: float = 5.0,
-        session: zenoh.Session | None = None,
-    ) -> None:
-        super().__init__(
-            cell,
-            connect=connect,
-            mode=mode,
-            listen=listen,
-            prefix=prefix,
-            timeout_s=timeout_s,
-            session=session,
-        )
 
     async def wait_for_service(self, timeout_s: float | None = None) -> str:
         """Wait until a service instance is alive; its id."""
