@@ -41,6 +41,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, help="planning threads (default 2)")
     p.add_argument("--queue-depth", type=int, help="queued queries before 'busy' (default 16)")
     p.add_argument("--frames-per-camera", type=int, help="frames kept per camera (default 8)")
+    p.add_argument("--rrd", help="record every plan to this Rerun file (.rrd)")
+    p.add_argument(
+        "--rerun-connect",
+        metavar="URL",
+        help="stream every plan to a live Rerun viewer (rerun+http://HOST:PORT/proxy)",
+    )
+    p.add_argument("--mcap", help="record every plan to this MCAP file")
     p.add_argument(
         "--check-config",
         action="store_true",
@@ -63,6 +70,9 @@ def load_config(args: argparse.Namespace) -> ServiceConfig:
         workers=args.workers,
         queue_depth=args.queue_depth,
         frames_per_camera=args.frames_per_camera,
+        rrd=args.rrd,
+        rerun_connect=args.rerun_connect,
+        mcap=args.mcap,
     )
 
 

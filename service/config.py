@@ -17,6 +17,10 @@ queue_depth = 16                   # queries waiting beyond that are answered "b
 frames_per_camera = 8              # frames kept per camera for frame_id lookups
 max_frame_bytes = 67108864         # 64 MiB
 max_frame_pixels = 50000000
+rrd = "out/session.rrd"            # record every plan to Rerun (default: off)
+rerun_connect = "rerun+http://127.0.0.1:9876/proxy"   # and/or stream to a live viewer
+mcap = "out/session.mcap"          # record to MCAP (default: off)
+record_queue_depth = 64            # plans waiting to be recorded before they are dropped
 ```
 """
 
@@ -78,6 +82,10 @@ class ServiceConfig:
     frames_per_camera: int = 8
     max_frame_bytes: int = 64 * 1024 * 1024
     max_frame_pixels: int = 50_000_000
+    rrd: str | None = None
+    rerun_connect: str | None = None
+    mcap: str | None = None
+    record_queue_depth: int = 64
 
     def __post_init__(self) -> None:
         try:
@@ -98,6 +106,11 @@ class ServiceConfig:
                 raise ConfigError(
                     f"service.{name}", f"must be an integer in [{lo}, {hi}], got {value!r}"
                 )
+
+        for name in ("rrd", "rerun_connect", "mcap"):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, str) or not value):
+                raise ConfigError(f"service.{name}", f"must be a non-empty string, got {value!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict (the health queryable reports it)."""

@@ -2,9 +2,10 @@
 
 Starts the grasp service as a subprocess on a free loopback port, publishes the bundled demo
 frame (``service/data/demo_tray.png``) with ``CameraPublisher``, asks ``GraspClient`` for the
-grasps, prints them, writes ``out/result.json`` (the reply) and ``out/grasp.png`` (the overlay,
-drawn from a local traced plan of the same frame, which must give the service's answer bit for
-bit), and stops the service with SIGINT.
+grasps, prints them, stops the service with SIGINT, and writes ``out/result.json`` (the reply),
+``out/grasp.png`` (the overlay, drawn from a local traced plan of the same frame, which must
+give the service's answer bit for bit), ``out/session.rrd`` and ``out/session.mcap`` (the
+service's Rerun and MCAP recordings).
 """
 
 from __future__ import annotations
@@ -50,7 +51,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default out)")
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    svc = start_service(service_id="demo", cell="cell0")
+    rrd = (args.out / "session.rrd").resolve()
+    mcap = (args.out / "session.mcap").resolve()
+    svc = start_service("--rrd", str(rrd), "--mcap", str(mcap), service_id="demo", cell="cell0")
     try:
         with (
             GraspClient("cell0", connect=[svc.endpoint], timeout_s=10.0) as client,
@@ -80,7 +83,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     cv2.imwrite(
         str(args.out / "grasp.png"), draw_overlay(image, local, gripper=gripper, trace=trace)
     )
-    _log.info("wrote %s and %s", args.out / "result.json", args.out / "grasp.png")
+    _log.info(
+        "wrote %s, %s, %s and %s", args.out / "result.json", args.out / "grasp.png", rrd, mcap
+    )
     return 0 if reply.status == "ok" else 1
 
 

@@ -18,6 +18,7 @@ from service.config import ServiceConfig
 from service.decode import decode_frame
 from service.errors import RequestError
 from service.frames import FrameStore, StoredFrame
+from service.sinks.base import PlanContext, PlanRecorder, SinkHub
 
 
 def _planner_settings(req: PlanRequest) -> tuple[Gripper, PlannerConfig]:
@@ -42,9 +43,19 @@ def _select_part(reply: dict[str, Any], index: int) -> None:
 
 
 def handle_plan(
-    payload: bytes | None, attachment: bytes | None, *, store: FrameStore, config: ServiceConfig
+    payload: bytes | None,
+    attachment: bytes | None,
+    *,
+    store: FrameStore,
+    config: ServiceConfig,
+    sinks: SinkHub | None = None,
+    sequence: int = 0,
 ) -> tuple[bytes, dict[str, Any]]:
     """Answer one plan query.
+
+    With ``sinks``, the plan is traced and its bundle (frame, every level and candidate, the
+    reply) is queued for recording; query number ``sequence`` is its place on the ``query``
+    timeline. Recording never blocks: a full queue drops the bundle (counted by the hub).
 
     Returns
     -------
@@ -75,10 +86,29 @@ def handle_plan(
     image = decode_frame(
         frame.data, frame.info, max_bytes=config.max_frame_bytes, max_pixels=config.max_frame_pixels
     )
+    recorder = None
+    if sinks is not None:
+        recorder = PlanRecorder(
+            PlanContext(
+                camera=req.camera,
+                frame_id=frame.info.frame_id,
+                stamp_ns=frame.info.stamp_ns,
+                image=image,
+                gripper=gripper,
+                request_id=req.request_id,
+                service_id=config.service_id,
+                sequence=sequence,
+                config=planner_config,
+                part=req.part,
+            )
+        )
     t1 = time.perf_counter()
     try:
-        result = plan_grasp(image, gripper=gripper, config=planner_config)
+        result = plan_grasp(image, gripper=gripper, config=planner_config, trace=recorder)
     except PlannerError as exc:
+        if sinks is not None and recorder is not None:
+            recorder.bundle.error = ("planner_error", str(exc))
+            sinks.submit(recorder.bundle)
         raise RequestError("planner_error", str(exc)) from exc
     t2 = time.perf_counter()
     reply = result.to_dict()
@@ -97,4 +127,7 @@ def handle_plan(
     timing["plan"] = (t2 - t1) * 1e3
     # Building the reply; the JSON serialisation that follows cannot time itself.
     timing["encode"] = (time.perf_counter() - t2) * 1e3
+    if sinks is not None and recorder is not None:
+        recorder.bundle.reply = reply
+        sinks.submit(recorder.bundle)
     return json.dumps(reply).encode(), reply

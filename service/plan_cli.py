@@ -6,6 +6,7 @@ import argparse
 import json
 import logging
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import cast
@@ -14,8 +15,9 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from planner_core import Gripper, PlannerConfig, PlannerError, TraceRecorder, plan_grasp
+from planner_core import Gripper, PlannerConfig, PlannerError, plan_grasp
 from planner_core.overlay import draw_overlay
+from service.sinks.base import PlanContext, PlanRecorder
 from service.summary import summarize
 
 _log = logging.getLogger("service.plan_cli")
@@ -67,6 +69,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="write the image with outline, windows, candidates and grasp drawn",
     )
     p.add_argument("--json", action="store_true", help="print the full result as JSON")
+    p.add_argument(
+        "--rrd",
+        type=Path,
+        metavar="OUT.rrd",
+        help="record the plan (image, every level and candidate) to a Rerun file",
+    )
     return p
 
 
@@ -94,12 +102,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         gripper = Gripper(args.max_opening, args.finger_width, args.finger_thickness)
         config = PlannerConfig(max_level=args.max_level, segmentation=args.segmentation)
-        trace = TraceRecorder() if args.overlay else None
+        trace = PlanRecorder(
+            PlanContext(
+                camera=args.image.stem or "image",
+                frame_id=0,
+                stamp_ns=time.time_ns(),
+                image=image,
+                gripper=gripper,
+            )
+        )
         result = plan_grasp(image, gripper=gripper, config=config, trace=trace)
     except PlannerError as exc:
         print(f"grasp-plan: {exc}", file=sys.stderr)
         return 2
     print(json.dumps(result.to_dict(), indent=2) if args.json else summarize(result.to_dict()))
+    if args.rrd:
+        from service.sinks.rerun_writer import RerunWriter  # rerun is heavy: import on demand
+
+        writer = RerunWriter(args.rrd)
+        writer.write(trace.bundle)
+        writer.close()
+        _log.info("rerun recording written to %s", args.rrd)
     if args.overlay:
         args.overlay.parent.mkdir(parents=True, exist_ok=True)
         canvas = draw_overlay(image, result, gripper=gripper, trace=trace)

@@ -21,6 +21,13 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def _accepts(port: int) -> bool:
+    """True once something listens on 127.0.0.1:port."""
+    with socket.socket() as s:
+        s.settimeout(0.2)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
 @dataclass
 class ServiceProcess:
     """A running ``python -m service`` and how to reach it."""
@@ -84,6 +91,15 @@ def start_service(
     svc = ServiceProcess(proc, endpoint, service_id, cell, log_path)
     deadline = time.monotonic() + timeout_s
     try:
+        # Wait for the port first, so that a service that exits at once is reported at once
+        # rather than after the client's connection timeout.
+        port = int(endpoint.rsplit(":", 1)[1])
+        while not _accepts(port):
+            if proc.poll() is not None:
+                raise RuntimeError(f"service exited with {proc.returncode}:\n{svc.log()}")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"service did not listen on {endpoint}:\n{svc.log()}")
+            time.sleep(0.05)
         with GraspClient(cell, connect=[endpoint], timeout_s=timeout_s) as client:
             while service_id not in client.services():
                 if proc.poll() is not None:

@@ -8,6 +8,7 @@ right after its reply, so callers never wait for a timeout.
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import queue
@@ -22,10 +23,13 @@ from quadgrasp_client.errors import ProtocolError
 from quadgrasp_client.protocol import PROTOCOL_VERSION, FrameInfo, Keys, error_payload
 from quadgrasp_client.session import open_session
 
+from planner_core import Gripper
 from service.config import ServiceConfig
 from service.errors import RequestError
 from service.frames import FrameStore, StoredFrame
 from service.handler import handle_plan
+from service.sinks.base import PlanBundle, PlanContext, SinkHub
+from service.sinks.open import open_sinks
 
 _log = logging.getLogger("service.server")
 
@@ -108,6 +112,8 @@ class GraspService:
         self._started = 0.0
         self._session: zenoh.Session | None = None
         self._declared: list[Any] = []
+        self.sinks: SinkHub | None = None
+        self._sequence = itertools.count()
 
     # -- lifecycle -------------------------------------------------------------------------
 
@@ -115,6 +121,7 @@ class GraspService:
         """Open the session, declare everything, start the threads."""
         cfg = self.config
         self._started = time.monotonic()
+        self.sinks = open_sinks(cfg)
         self._session = session = open_session(
             mode=cfg.zenoh.mode, connect=cfg.zenoh.connect, listen=cfg.zenoh.listen
         )
@@ -162,6 +169,8 @@ class GraspService:
         self._results.undeclare()
         self._session.close()
         self._session = None
+        if self.sinks is not None:
+            self.sinks.close()
         _log.info(
             "stopped service_id=%s %s",
             self.config.service_id,
@@ -200,6 +209,7 @@ class GraspService:
             "frames_received": self.store.received,
             **self.counters.snapshot(),
             "queued": self._jobs.qsize(),
+            "recording": None if self.sinks is None else self.sinks.stats(),
             "config": self.config.to_dict(),
         }
 
@@ -235,12 +245,34 @@ class GraspService:
     def _work(self) -> None:
         """Plan queued queries until told to stop."""
         while (job := self._jobs.get()) is not None:
+            sequence = next(self._sequence)
             try:
                 reply, body = handle_plan(
-                    job.payload, job.attachment, store=self.store, config=self.config
+                    job.payload,
+                    job.attachment,
+                    store=self.store,
+                    config=self.config,
+                    sinks=self.sinks,
+                    sequence=sequence,
                 )
             except RequestError as exc:
                 self._reply_error(job, exc.code, exc.message)
+                if self.sinks is not None and exc.code != "planner_error":
+                    self.sinks.submit(
+                        PlanBundle(
+                            PlanContext(
+                                camera="-",
+                                frame_id=0,
+                                stamp_ns=time.time_ns(),
+                                image=None,
+                                gripper=Gripper(),
+                                request_id=_request_id_of(job.payload),
+                                service_id=self.config.service_id,
+                                sequence=sequence,
+                            ),
+                            error=(exc.code, exc.message),
+                        )
+                    )
                 continue
             except Exception as exc:  # a bug: answer, log, keep serving
                 _log.error("internal error: %s\n%s", exc, traceback.format_exc())

@@ -1,0 +1,171 @@
+"""Plan latency with no recording, with Rerun, with MCAP and with both, in one run.
+
+Each condition answers the same plan request (a 640x480 mono8 frame of the demo tray, stored as
+the service stores camera frames) through the service's own handler, ``handle_plan``, with the
+condition's sinks attached: decode, plan (traced when recording), build the reply, queue the
+bundle. The sinks write on their own thread meanwhile, as in the service. Prints p50/p99 per
+condition, the ratio to no recording measured in the same run, and the file size per plan;
+writes ``bench/results/logging.json``. Target: p50 with both sinks at most 1.3x no sinks.
+
+    .venv/bin/python bench/logging.py [--requests 300]
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+# Run as a script, this file's folder comes first on sys.path, and its name would shadow the
+# standard library's ``logging`` module (and bench/service.py the ``service`` package).
+if sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
+    del sys.path[0]
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import tempfile
+import time
+from collections.abc import Callable
+
+import numpy as np
+from quadgrasp_client.protocol import FrameInfo, PlanRequest
+
+from service.config import ServiceConfig
+from service.demo import demo_tray
+from service.frames import FrameStore, StoredFrame
+from service.handler import handle_plan
+from service.sinks.base import SinkHub, Writer
+from service.sinks.mcap_writer import McapWriter
+from service.sinks.rerun_writer import RerunWriter
+
+TARGET_RATIO = 1.3
+
+
+def _percentile(values: list[float], q: float) -> float:
+    """The q-th percentile (0..100), linear interpolation."""
+    return float(np.percentile(np.asarray(values), q))
+
+
+def run(
+    name: str,
+    make_writers: Callable[[Path], list[Writer]],
+    out: Path,
+    n: int,
+    store: FrameStore,
+    config: ServiceConfig,
+    payload: bytes,
+) -> dict[str, object]:
+    """Answer ``n`` requests with the condition's sinks; latency and file sizes."""
+    writers = make_writers(out)
+    hub = SinkHub(writers, queue_depth=1024) if writers else None
+    for _ in range(10):  # warm-up
+        handle_plan(payload, None, store=store, config=config, sinks=hub)
+    times: list[float] = []
+    for i in range(n):
+        t0 = time.perf_counter()
+        handle_plan(payload, None, store=store, config=config, sinks=hub, sequence=i)
+        times.append((time.perf_counter() - t0) * 1e3)
+    t_close = time.perf_counter()
+    stats = None
+    if hub is not None:
+        hub.close()
+        stats = hub.stats()
+    drain_s = time.perf_counter() - t_close
+    files = sorted(p for p in out.iterdir() if p.is_file())
+    size = sum(p.stat().st_size for p in files)
+    return {
+        "condition": name,
+        "requests": n,
+        "p50_ms": statistics.median(times),
+        "p99_ms": _percentile(times, 99),
+        "mean_ms": statistics.fmean(times),
+        "recording": stats,
+        "drain_after_last_request_s": drain_s,
+        "files": [p.name for p in files],
+        "bytes_total": size,
+        "bytes_per_plan": size / (n + 10) if files else 0,
+    }
+
+
+def main() -> int:
+    """Run every condition; print the table; write the JSON; exit 1 if the target is missed."""
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--requests", type=int, default=300)
+    p.add_argument("--out", type=Path, default=Path("bench/results/logging.json"))
+    args = p.parse_args()
+    image = np.ascontiguousarray(demo_tray().image)
+    store = FrameStore(4)
+    info = FrameInfo("mono8", 0, time.time_ns(), width=image.shape[1], height=image.shape[0])
+    store.put("cam0", StoredFrame(image.tobytes(), info))
+    config = ServiceConfig(service_id="bench")
+    payload = PlanRequest(camera="cam0", request_id="bench").to_json()
+    conditions: list[tuple[str, Callable[[Path], list[Writer]]]] = [
+        ("none", lambda d: []),
+        ("rerun", lambda d: [RerunWriter(d / "bench.rrd")]),
+        ("mcap", lambda d: [McapWriter(d / "bench.mcap")]),
+        ("both", lambda d: [RerunWriter(d / "bench.rrd"), McapWriter(d / "bench.mcap")]),
+    ]
+    results = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, make in conditions:
+            out = Path(tmp) / name
+            out.mkdir()
+            results.append(run(name, make, out, args.requests, store, config, payload))
+    base = results[0]["p50_ms"]
+    assert isinstance(base, float)
+    print(
+        f"plan latency through handle_plan, demo tray 640x480 mono8, {args.requests} requests "
+        f"per condition, {os.cpu_count()} CPUs\n"
+    )
+    print(
+        f"{'sinks':8s} {'p50 ms':>8s} {'p99 ms':>8s} {'x none':>7s} {'bytes/plan':>11s} "
+        f"{'dropped':>8s}"
+    )
+    for r in results:
+        p50 = r["p50_ms"]
+        assert isinstance(p50, float)
+        rec = r["recording"]
+        dropped = rec["dropped"] if isinstance(rec, dict) else 0
+        r["ratio_to_none"] = p50 / base
+        print(
+            f"{r['condition']!s:8s} {p50:8.3f} {r['p99_ms']:8.3f} {p50 / base:7.2f} "
+            f"{r['bytes_per_plan']:11.0f} {dropped:8d}"
+        )
+    both = results[-1]["ratio_to_none"]
+    assert isinstance(both, float)
+    met = both <= TARGET_RATIO
+    print(
+        f"\ntarget: p50 with both sinks <= {TARGET_RATIO}x no sinks: {both:.2f}x, "
+        f"{'met' if met else 'MISSED'}"
+    )
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(
+        json.dumps(
+            {
+                "machine": {
+                    "python": sys.version.split()[0],
+                    "platform": platform.platform(),
+                    "cpus": os.cpu_count(),
+                },
+                "requests": args.requests,
+                "conditions": results,
+                "target": {
+                    "both_p50_over_none_at_most": TARGET_RATIO,
+                    "measured": both,
+                    "met": met,
+                },
+            },
+            indent=2,
+        )
+        + "\n"
+    )
+    print(f"wrote {args.out}")
+    return 0 if met else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

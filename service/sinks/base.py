@@ -1,0 +1,160 @@
+"""Collecting a plan's trace and handing it to writers on their own thread.
+
+Planning must never wait for, or break because of, recording. A :class:`PlanRecorder` (the
+planner's trace observer) only keeps references to the events of one plan; when the plan ends,
+the whole :class:`PlanBundle` goes into a bounded queue. One thread per :class:`SinkHub` takes
+bundles off the queue and gives them to each :class:`Writer`. When the queue is full the bundle
+is dropped and counted (``SinkHub.dropped``); a writer that raises is logged and counted, and
+planning goes on.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planner_core import (
+    CandidateBatch,
+    ChoiceEvent,
+    Gripper,
+    LevelEvent,
+    PartEvent,
+    PlannerConfig,
+    PlanResult,
+    TraceRecorder,
+)
+
+_log = logging.getLogger("service.sinks")
+
+
+@dataclass(frozen=True)
+class PlanContext:
+    """Where a plan came from: the camera frame and the request."""
+
+    camera: str
+    frame_id: int
+    stamp_ns: int
+    image: NDArray[np.uint8] | None
+    gripper: Gripper
+    request_id: str | None = None
+    service_id: str | None = None
+    sequence: int = 0
+    config: PlannerConfig = field(default_factory=PlannerConfig)
+    part: int | None = None
+
+
+@dataclass
+class PlanBundle:
+    """Everything recorded about one plan (or one refused request)."""
+
+    context: PlanContext
+    parts: list[PartEvent] = field(default_factory=list)
+    levels: list[LevelEvent] = field(default_factory=list)
+    candidates: list[CandidateBatch] = field(default_factory=list)
+    choices: list[ChoiceEvent] = field(default_factory=list)
+    result: PlanResult | None = None
+    reply: dict[str, Any] | None = None
+    error: tuple[str, str] | None = None
+
+
+class Writer(Protocol):
+    """A recording destination (Rerun, MCAP, ...). Called from the hub's thread only."""
+
+    def write(self, bundle: PlanBundle) -> None:
+        """Record one plan."""
+
+    def close(self) -> None:
+        """Flush and close."""
+
+
+class PlanRecorder(TraceRecorder):
+    """The trace observer of one plan: keeps its events (as a TraceRecorder does, so the same
+    recorder can draw an overlay) in a bundle for the hub."""
+
+    def __init__(self, context: PlanContext) -> None:
+        super().__init__()
+        # The bundle shares the recorder's lists: events land in both at once.
+        self.bundle = PlanBundle(
+            context,
+            parts=self.parts,
+            levels=self.levels,
+            candidates=self.candidates,
+            choices=self.choices,
+        )
+
+    def on_result(self, result: PlanResult) -> None:
+        """Keep it."""
+        super().on_result(result)
+        self.bundle.result = result
+
+
+class SinkHub:
+    """Fans plan bundles out to writers on one background thread, behind a bounded queue.
+
+    Parameters
+    ----------
+    writers : list of Writer
+    queue_depth : int
+        Bundles waiting to be written before new ones are dropped (and counted).
+    """
+
+    def __init__(self, writers: list[Writer], *, queue_depth: int = 64) -> None:
+        self.writers = writers
+        self._queue: queue.Queue[PlanBundle | None] = queue.Queue(maxsize=queue_depth)
+        self._lock = threading.Lock()
+        self.dropped = 0
+        self.written = 0
+        self.failures = 0
+        self._thread = threading.Thread(target=self._run, name="sinks", daemon=True)
+        self._thread.start()
+
+    def submit(self, bundle: PlanBundle) -> bool:
+        """Queue a bundle for writing; False (and counted) when the queue is full."""
+        try:
+            self._queue.put_nowait(bundle)
+            return True
+        except queue.Full:
+            with self._lock:
+                self.dropped += 1
+            return False
+
+    def stats(self) -> dict[str, int]:
+        """Written, dropped and failed writes, and the queue length."""
+        with self._lock:
+            return {
+                "written": self.written,
+                "dropped": self.dropped,
+                "failures": self.failures,
+                "queued": self._queue.qsize(),
+            }
+
+    def _run(self) -> None:
+        """Write bundles until closed."""
+        while (bundle := self._queue.get()) is not None:
+            for writer in self.writers:
+                try:
+                    writer.write(bundle)
+                except Exception:
+                    with self._lock:
+                        self.failures += 1
+                    _log.warning(
+                        "sink %s failed; planning goes on", type(writer).__name__, exc_info=True
+                    )
+            with self._lock:
+                self.written += 1
+
+    def close(self, timeout_s: float = 30.0) -> None:
+        """Write what is queued, then close every writer."""
+        self._queue.put(None)
+        self._thread.join(timeout=timeout_s)
+        for writer in self.writers:
+            try:
+                writer.close()
+            except Exception:
+                _log.warning("closing sink %s failed", type(writer).__name__, exc_info=True)

@@ -1,0 +1,739 @@
+"""Every plan to an MCAP file that Foxglove opens as it is (no extension, no converter).
+
+Topics (``{camera}`` is :attr:`PlanContext.camera`):
+
+============================ ========================= =======================================
+topic                        schema (encoding)         content
+============================ ========================= =======================================
+``/{camera}/image``          foxglove.RawImage (pb)    the frame: mono8, bgr8 (or bgra8)
+``/{camera}/plan/level``     foxglove.ImageAnnotations one message per quadtree level of each
+                             (pb)                      part: the kept windows (LINE_LOOP), the
+                                                       first contacts of its candidates (POINTS,
+                                                       one annotation per :class:`Reason`), a
+                                                       caption
+``/{camera}/plan/result``    foxglove.ImageAnnotations the chosen grasp of each part: the p1-p2
+                             (pb)                      axis (LINE_STRIP), both finger rectangles
+                                                       (LINE_LOOP), the cost (text)
+``/quadgrasp/request``       quadgrasp.PlanRequest     the :class:`PlanContext` (no pixels)
+                             (json / jsonschema)
+``/quadgrasp/reply``         quadgrasp.PlanReply       ``bundle.reply``, else
+                             (json / jsonschema)       ``bundle.result.to_dict()``
+``/quadgrasp/trace``         quadgrasp.TraceEvent      one message per trace event, ``kind`` one
+                             (json / jsonschema)       of part / level / candidates / choice
+``/quadgrasp/log``           foxglove.Log (pb)         ``bundle.error`` as an ERROR line
+============================ ========================= =======================================
+
+In JSON, numpy arrays are lists and NaN / infinity are ``null``. Points keep the planner's
+convention (x = column, y = row, origin at the *centre* of the top-left pixel); the Foxglove
+annotations are shifted by +0.5 px because Foxglove puts the origin at the top-left pixel's
+*corner*, so the overlays land on the right pixels.
+
+Times. A frame is logged (log_time and publish_time, and its ``timestamp`` field) at its
+capture time ``context.stamp_ns``. Every other message of a bundle is logged at a wall-clock
+time (``time.time_ns()``) taken once when :meth:`McapWriter.write` starts, made strictly
+increasing: each message gets one nanosecond more than the previous one, and a clock step
+backwards never makes a later message older. The annotations' ``timestamp`` field is the
+frame's ``stamp_ns``, so Foxglove's image panel matches them to their frame.
+
+Schema source. The Foxglove message types come from ``foxglove-schemas-protobuf`` (the
+protobuf classes Foxglove generates from the definitions behind its documentation, with type
+stubs) and their schema records from ``mcap-protobuf-support`` (the FileDescriptorSet builder
+the MCAP project maintains for this very ``mcap`` writer; its decoder reads them back in the
+tests). Both are pure Python on ``protobuf``: about 3.5 MB installed together. ``foxglove-sdk``
+installs here too and could feed the same writer (``msg.encode()``, ``type.get_schema()``), but
+it is a 54 MB native extension that brings its own MCAP writer and WebSocket server, and the
+module it names ``foxglove.schemas`` already warns it is deprecated. Nothing Foxglove-specific
+is written by hand; only the three quadgrasp JSON Schemas below are.
+
+Files. Chunked (1 MiB by default) and compressed with zstd (lz4 if ``zstandard`` is missing).
+The file object is flushed after every bundle, so every finished chunk is in the OS's hands:
+if the process dies, ``mcap.stream_reader.StreamReader`` still reads the file up to its last
+complete chunk (the seeking reader refuses such a file: it has no footer or summary). Rotation
+by size (``max_bytes``, checked after each bundle on the bytes written so far, so a file can
+exceed it by about one chunk plus one bundle) and/or by age (``max_duration_s``, monotonic
+seconds since the file was opened): the file is finished (summary, footer) at once and the next one,
+``name-0001.mcap``, ``name-0002.mcap``, ..., is opened when the next bundle comes. Existing
+files of those names are overwritten.
+
+Thread safety: none, as the ``mcap`` writer has none; only the :class:`SinkHub` thread may call
+:meth:`McapWriter.write` and :meth:`McapWriter.close`. The writer starts no thread.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import IO, Any, TypeVar
+
+import numpy as np
+from foxglove_schemas_protobuf.Color_pb2 import Color
+from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+from foxglove_schemas_protobuf.KeyValuePair_pb2 import KeyValuePair
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.Point2_pb2 import Point2
+from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from foxglove_schemas_protobuf.TextAnnotation_pb2 import TextAnnotation
+from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.writer import CompressionType
+from mcap.writer import Writer as _Mcap
+from mcap_protobuf.schema import build_file_descriptor_set
+from numpy.typing import NDArray
+
+from planner_core import (
+    CandidateBatch,
+    ChoiceEvent,
+    Grasp,
+    Gripper,
+    LevelEvent,
+    PartEvent,
+    Reason,
+)
+from planner_core.collision import finger_corners
+from planner_core.overlay import REASON_COLOURS
+from service.sinks.base import PlanBundle
+
+__all__ = ["JSON_SCHEMAS", "McapWriter", "rotated_path"]
+
+_log = logging.getLogger("service.sinks.mcap")
+_P = TypeVar("_P", RawImage, ImageAnnotations, Log)
+
+MIB = 1 << 20
+LIBRARY = "quadgrasp McapWriter"
+TOPIC_REQUEST = "/quadgrasp/request"
+TOPIC_REPLY = "/quadgrasp/reply"
+TOPIC_TRACE = "/quadgrasp/trace"
+TOPIC_LOG = "/quadgrasp/log"
+
+# --- JSON Schemas of the quadgrasp channels -------------------------------------------------
+
+_POINT = {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2}
+_NULLABLE_NUMBERS = {"type": "array", "items": {"type": ["number", "null"]}}
+_NULLABLE_POINTS = {
+    "type": "array",
+    "items": {"type": "array", "items": {"type": ["number", "null"]}},
+}
+
+JSON_SCHEMAS: dict[str, dict[str, Any]] = {
+    "quadgrasp.PlanRequest": {
+        "title": "quadgrasp.PlanRequest",
+        "description": "Where a plan came from: the camera frame and the request (no pixels; "
+        "the frame is on /{camera}/image).",
+        "type": "object",
+        "properties": {
+            "camera": {"type": "string"},
+            "frame_id": {"type": "integer", "description": "The camera's frame number."},
+            "stamp_ns": {"type": "integer", "description": "Capture time, ns since the epoch."},
+            "request_id": {"type": ["string", "null"]},
+            "service_id": {"type": ["string", "null"]},
+            "sequence": {"type": "integer", "description": "The plan's sequence number."},
+            "image": {
+                "type": ["object", "null"],
+                "description": "The frame's size (null: no frame, e.g. a refused request).",
+                "properties": {
+                    "width": {"type": "integer"},
+                    "height": {"type": "integer"},
+                    "channels": {"type": "integer"},
+                },
+            },
+            "gripper": {
+                "type": "object",
+                "description": "The gripper model, image px.",
+                "properties": {
+                    "max_opening_px": {"type": "number"},
+                    "finger_width_px": {"type": "number"},
+                    "finger_thickness_px": {"type": "number"},
+                },
+                "additionalProperties": {"type": "number"},
+            },
+            "config": {
+                "type": "object",
+                "description": "The PlannerConfig in force (all fields), so a replay can plan "
+                "again exactly.",
+            },
+            "part": {"type": ["integer", "null"], "description": "The part asked for, if any."},
+        },
+        "required": ["camera", "frame_id", "stamp_ns", "gripper", "config"],
+    },
+    "quadgrasp.PlanReply": {
+        "title": "quadgrasp.PlanReply",
+        "description": "The reply sent (docs/schemas/plan_reply.schema.json or "
+        "error_reply.schema.json), or the planner's result when no reply was recorded. "
+        "Points are [x, y] image px, origin at the centre of the top-left pixel; NaN is null.",
+        "type": "object",
+        "properties": {
+            "v": {"type": "integer"},
+            "request_id": {"type": ["string", "null"]},
+            "camera": {"type": "string"},
+            "frame_id": {"type": "integer"},
+            "stamp_ns": {"type": "integer"},
+            "service_id": {"type": "string"},
+            "status": {"enum": ["ok", "no_grasp", "no_part"]},
+            "grasp": {"type": ["object", "null"]},
+            "parts": {"type": "array", "items": {"type": "object"}},
+            "levels": {"type": "array", "items": {"type": "object"}},
+            "timing_ms": {"type": "object", "additionalProperties": {"type": "number"}},
+            "code": {"type": "string", "description": "Error replies: what went wrong."},
+            "message": {"type": "string", "description": "Error replies: explanation."},
+        },
+    },
+    "quadgrasp.TraceEvent": {
+        "title": "quadgrasp.TraceEvent",
+        "description": "One planner trace event (planner_core.trace). kind part: a part was "
+        "found and encoded; level: a quadtree level of a part was expanded; candidates: the "
+        "scored candidates of that level (parallel arrays; reason codes 0 accepted, "
+        "1 no_opposite, 2 width, 3 cost, 4 collision); choice: the part's grasp (null: none). "
+        "Image px, origin at the centre of the top-left pixel; NaN is null.",
+        "type": "object",
+        "properties": {
+            "kind": {"enum": ["part", "level", "candidates", "choice"]},
+            "frame_id": {"type": "integer"},
+            "sequence": {"type": "integer"},
+            "part_index": {"type": "integer"},
+            "level": {"type": "integer"},
+            "bbox": {"type": "array", "items": {"type": "integer"}, "description": "x, y, w, h"},
+            "centroid_xy": _POINT,
+            "area_px": {"type": "number"},
+            "origin_xy": {"type": "array", "items": {"type": "integer"}},
+            "encoded_shape": {"type": "array", "items": {"type": "integer"}},
+            "encoded": {
+                "type": "array",
+                "items": {"type": "array", "items": {"type": "integer"}},
+                "description": "The boundary image crop (only with include_encoded).",
+            },
+            "windows_xyxy": {
+                "type": "array",
+                "items": {"type": "array", "items": {"type": "number"}},
+                "description": "Kept windows, pixel-edge boxes [x_min, y_min, x_max, y_max].",
+            },
+            "window_size_px": {"type": "number"},
+            "candidates": {"type": "integer"},
+            "accepted": {"type": "integer"},
+            "time_ms": {"type": "number"},
+            "count": {"type": "integer"},
+            "counts": {
+                "type": "object",
+                "description": "Candidates per reason label.",
+                "additionalProperties": {"type": "integer"},
+            },
+            "p1": _NULLABLE_POINTS,
+            "p2": _NULLABLE_POINTS,
+            "width_px": _NULLABLE_NUMBERS,
+            "curvature": _NULLABLE_NUMBERS,
+            "parallelism": _NULLABLE_NUMBERS,
+            "com_distance": _NULLABLE_NUMBERS,
+            "cost": _NULLABLE_NUMBERS,
+            "reason": {"type": "array", "items": {"type": "integer", "minimum": 0}},
+            "grasp": {"type": ["object", "null"]},
+        },
+        "required": ["kind", "part_index"],
+    },
+}
+_REQUEST, _REPLY, _TRACE = "quadgrasp.PlanRequest", "quadgrasp.PlanReply", "quadgrasp.TraceEvent"
+
+# --- colours (RGBA, 0..1) ---------------------------------------------------------------------
+
+
+def _colour(rgb: tuple[int, int, int], alpha: float = 1.0) -> Color:
+    return Color(r=rgb[0] / 255.0, g=rgb[1] / 255.0, b=rgb[2] / 255.0, a=alpha)
+
+
+_REASON_RGB = {r: REASON_COLOURS[r][::-1] for r in Reason}  # the overlay's BGR, as RGB
+_WINDOW = (0, 200, 255)
+_AXIS = (0, 255, 0)
+_FINGER = (255, 220, 0)
+_TEXT = (255, 255, 255)
+_TEXT_BG = Color(r=0.0, g=0.0, b=0.0, a=0.6)
+
+
+# --- conversions --------------------------------------------------------------------------------
+
+
+_ProtoType = type[RawImage] | type[ImageAnnotations] | type[Log]
+
+
+def _stamped(msg: _P, ns: int) -> _P:
+    """msg with its ``timestamp`` field set to ``ns`` (ns since the epoch)."""
+    msg.timestamp.seconds, msg.timestamp.nanos = divmod(int(ns), 1_000_000_000)
+    return msg
+
+
+def _pt(x: float, y: float) -> Point2:
+    """A planner point (origin at the top-left pixel's centre) in Foxglove's image coordinates
+    (origin at its top-left corner)."""
+    return Point2(x=float(x) + 0.5, y=float(y) + 0.5)
+
+
+def _floats(a: NDArray[np.float64]) -> list[Any]:
+    """A float array as nested lists, NaN and infinities as None."""
+    out = np.asarray(a, dtype=np.float64).astype(object)
+    out[~np.isfinite(a)] = None
+    values: list[Any] = out.tolist()
+    return values
+
+
+def _clean(obj: Any) -> Any:
+    """A JSON-able copy of obj: numpy values as Python ones, NaN and infinities as None."""
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        if obj.dtype.kind == "f":
+            return _floats(obj)
+        return _clean(obj.tolist())
+    if isinstance(obj, np.generic):
+        return _clean(obj.item())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def _json(obj: Any) -> bytes:
+    return json.dumps(_clean(obj), separators=(",", ":"), allow_nan=False).encode()
+
+
+def _raw_image(image: NDArray[np.uint8], frame: str, stamp_ns: int) -> RawImage:
+    """A RawImage of an HxW (mono8), HxWx3 (bgr8) or HxWx4 (bgra8) uint8 image."""
+    a = np.ascontiguousarray(image)
+    if a.ndim == 3 and a.shape[2] == 1:
+        a = a[:, :, 0]
+    channels = 1 if a.ndim == 2 else (int(a.shape[2]) if a.ndim == 3 else 0)
+    encoding = {1: "mono8", 3: "bgr8", 4: "bgra8"}.get(channels)
+    if a.dtype != np.uint8 or encoding is None:
+        raise ValueError(f"image must be uint8 HxW, HxWx3 or HxWx4, got {a.dtype} {a.shape}")
+    h, w = int(a.shape[0]), int(a.shape[1])
+    msg = RawImage(
+        frame_id=frame, width=w, height=h, encoding=encoding, step=w * channels, data=a.tobytes()
+    )
+    return _stamped(msg, stamp_ns)
+
+
+def _loop(
+    points: Iterable[Any],
+    rgb: tuple[int, int, int],
+    kind: PointsAnnotation.Type.ValueType = PointsAnnotation.LINE_LOOP,
+    thickness: float = 1.0,
+) -> PointsAnnotation:
+    """A points annotation (a closed loop by default) of (x, y) planner points."""
+    pts = [_pt(x, y) for x, y in points]
+    colour = _colour(rgb)
+    msg = PointsAnnotation(type=kind, points=pts, outline_color=colour, thickness=thickness)
+    if kind == PointsAnnotation.POINTS:  # viewers differ on which colour field dots use
+        msg.outline_colors.extend([colour] * len(pts))
+        msg.fill_color.CopyFrom(colour)
+    return msg
+
+
+def _text(x: float, y: float, text: str, size: float = 12.0) -> TextAnnotation:
+    return TextAnnotation(
+        position=_pt(x, y),
+        text=text,
+        font_size=size,
+        text_color=_colour(_TEXT),
+        background_color=_TEXT_BG,
+    )
+
+
+def _meta(**kv: object) -> list[KeyValuePair]:
+    return [KeyValuePair(key=k, value=str(v)) for k, v in kv.items()]
+
+
+def level_annotations(
+    event: LevelEvent, batch: CandidateBatch | None, part: PartEvent | None, stamp_ns: int
+) -> ImageAnnotations:
+    """The overlay of one level of one part: its windows, its candidates, a caption."""
+    points = [
+        _loop(((x0, y0), (x1, y0), (x1, y1), (x0, y1)), _WINDOW)
+        for x0, y0, x1, y1 in np.asarray(event.windows_xyxy, dtype=np.float64).reshape(-1, 4)
+    ]
+    if batch is not None and len(batch):
+        for reason in Reason:
+            sel = (batch.reason == reason) & np.isfinite(batch.p1).all(axis=1)
+            if np.any(sel):
+                points.append(
+                    _loop(
+                        batch.p1[sel], _REASON_RGB[reason], PointsAnnotation.POINTS, thickness=4.0
+                    )
+                )
+    x, y = (part.bbox[0], part.bbox[1]) if part is not None else (0, 0)
+    caption = (
+        f"part {event.part_index} level {event.level}: "
+        f"{len(event.windows_xyxy)} windows of {event.window_size_px:.0f} px, "
+        f"{event.candidates} candidates, {event.accepted} accepted, "
+        f"{event.time_ms:.1f} ms"
+    )
+    msg = ImageAnnotations(
+        points=points,
+        texts=[_text(x, max(0.0, y - 16.0), caption)],
+        metadata=_meta(part_index=event.part_index, level=event.level),
+    )
+    return _stamped(msg, stamp_ns)
+
+
+def result_annotations(bundle: PlanBundle) -> ImageAnnotations:
+    """The chosen grasp of each part: axis, both fingers, the cost."""
+    ctx = bundle.context
+    if bundle.result is not None:
+        chosen = [(p.index, p.grasp, p.centroid) for p in bundle.result.parts]
+        status: str = bundle.result.status
+    else:
+        centroids = {p.part_index: p.centroid_xy for p in bundle.parts}
+        chosen = [
+            (c.part_index, c.grasp, centroids.get(c.part_index, (0.0, 0.0))) for c in bundle.choices
+        ]
+        status = "unfinished"
+    points: list[PointsAnnotation] = []
+    texts = [_text(4.0, 4.0, f"frame {ctx.frame_id}: {status}", 14.0)]
+    for index, grasp, centroid in chosen:
+        if grasp is None:
+            texts.append(_text(centroid[0], centroid[1], f"part {index}: no grasp"))
+            continue
+        points.extend(_grasp_shapes(grasp, ctx.gripper))
+        texts.append(
+            _text(
+                grasp.center[0] + 6.0,
+                grasp.center[1],
+                f"part {index}: cost {grasp.cost:.3f} (level {grasp.level})",
+            )
+        )
+    msg = ImageAnnotations(
+        points=points, texts=texts, metadata=_meta(frame_id=ctx.frame_id, status=status)
+    )
+    return _stamped(msg, ctx.stamp_ns)
+
+
+def _grasp_shapes(grasp: Grasp, gripper: Gripper) -> list[PointsAnnotation]:
+    p1, p2 = np.asarray(grasp.p1, dtype=np.float64), np.asarray(grasp.p2, dtype=np.float64)
+    shapes = [_loop(((p1[0], p1[1]), (p2[0], p2[1])), _AXIS, PointsAnnotation.LINE_STRIP, 2.0)]
+    length = float(np.hypot(*(p2 - p1)))
+    if length > 0.0 and math.isfinite(length):
+        ux, uy = (p2 - p1) / length
+        for contact, out in ((grasp.p1, (-ux, -uy)), (grasp.p2, (ux, uy))):
+            corners = finger_corners(
+                (float(contact[0]), float(contact[1])), (float(out[0]), float(out[1])), gripper
+            )
+            shapes.append(_loop(corners, _FINGER, thickness=2.0))
+    return shapes
+
+
+def trace_messages(
+    bundle: PlanBundle, *, include_encoded: bool = False
+) -> Iterator[dict[str, Any]]:
+    """The trace as JSON-able dicts: parts, then each level followed by its candidates, then
+    the candidate batches without a level event, then the choices."""
+    ctx = bundle.context
+    base = {"frame_id": ctx.frame_id, "sequence": ctx.sequence}
+    for p in bundle.parts:
+        msg: dict[str, Any] = {
+            "kind": "part",
+            **base,
+            "part_index": p.part_index,
+            "bbox": list(p.bbox),
+            "centroid_xy": list(p.centroid_xy),
+            "area_px": p.area_px,
+            "origin_xy": list(p.origin_xy),
+            "encoded_shape": list(p.encoded.shape),
+        }
+        if include_encoded:
+            msg["encoded"] = p.encoded.tolist()
+        yield msg
+    batches: dict[tuple[int, int], list[CandidateBatch]] = {}
+    for b in bundle.candidates:
+        batches.setdefault((b.part_index, b.level), []).append(b)
+    done: set[int] = set()  # ids of the batches written
+    for lv in bundle.levels:
+        yield {
+            "kind": "level",
+            **base,
+            "part_index": lv.part_index,
+            "level": lv.level,
+            "windows_xyxy": _floats(np.asarray(lv.windows_xyxy, dtype=np.float64)),
+            "window_size_px": lv.window_size_px,
+            "candidates": lv.candidates,
+            "accepted": lv.accepted,
+            "time_ms": lv.time_ms,
+        }
+        for b in batches.pop((lv.part_index, lv.level), []):
+            done.add(id(b))
+            yield _batch_message(b, base)
+    for b in bundle.candidates:
+        if id(b) not in done:
+            yield _batch_message(b, base)
+    for c in bundle.choices:
+        yield _choice_message(c, base)
+
+
+def _batch_message(b: CandidateBatch, base: dict[str, Any]) -> dict[str, Any]:
+    codes = np.asarray(b.reason, dtype=np.int64)
+    return {
+        "kind": "candidates",
+        **base,
+        "part_index": b.part_index,
+        "level": b.level,
+        "count": len(b),
+        "counts": {r.label: int(np.count_nonzero(codes == r)) for r in Reason},
+        "p1": _floats(b.p1),
+        "p2": _floats(b.p2),
+        "width_px": _floats(b.width_px),
+        "curvature": _floats(b.curvature),
+        "parallelism": _floats(b.parallelism),
+        "com_distance": _floats(b.com_distance),
+        "cost": _floats(b.cost),
+        "reason": codes.tolist(),
+    }
+
+
+def _choice_message(c: ChoiceEvent, base: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "kind": "choice",
+        **base,
+        "part_index": c.part_index,
+        "level": c.level,
+        "grasp": None if c.grasp is None else c.grasp.to_dict(),
+    }
+
+
+def rotated_path(path: Path, index: int) -> Path:
+    """The index-th file of a rotated recording: ``path`` itself, then ``name-0001.mcap``..."""
+    if index == 0:
+        return path
+    return path.with_name(f"{path.stem}-{index:04d}{path.suffix or '.mcap'}")
+
+
+@dataclass
+class _File:
+    """One open MCAP file and the schemas and channels registered in it."""
+
+    path: Path
+    stream: IO[bytes]
+    mcap: _Mcap
+    opened_s: float
+    schemas: dict[str, int] = field(default_factory=dict)
+    channels: dict[str, int] = field(default_factory=dict)
+
+
+def _compression(name: str) -> CompressionType:
+    if name == "zstd":
+        try:
+            import zstandard  # noqa: F401
+        except ImportError:
+            _log.warning("zstandard is not installed; MCAP chunks use lz4")
+            return CompressionType.LZ4
+        return CompressionType.ZSTD
+    if name == "lz4":
+        return CompressionType.LZ4
+    if name == "none":
+        return CompressionType.NONE
+    raise ValueError(f"compression must be zstd, lz4 or none, got {name!r}")
+
+
+class McapWriter:
+    """Writes plan bundles to MCAP files (Foxglove-ready), rotated by size and/or age.
+
+    Parameters
+    ----------
+    path : str or Path
+        The first file; later ones are ``name-0001.mcap``, ``name-0002.mcap``, ...
+    max_bytes : int or None
+        Rotate once a file holds this many bytes (checked after each bundle). Default 256 MiB.
+    max_duration_s : float or None
+        Rotate once a file has been open this long (wall clock, checked after each bundle).
+    chunk_size : int
+        Uncompressed bytes per chunk; a chunk is written (and survives a crash) when it fills.
+    compression : {"zstd", "lz4", "none"}
+    include_encoded : bool
+        Put each part's encoded boundary crop in its trace message (large); default only its
+        shape.
+    clock : callable
+        Seconds of a monotonic clock, for ``max_duration_s`` (default :func:`time.monotonic`).
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        max_bytes: int | None = 256 * MIB,
+        max_duration_s: float | None = None,
+        chunk_size: int = MIB,
+        compression: str = "zstd",
+        include_encoded: bool = False,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if max_bytes is not None and max_bytes <= 0:
+            raise ValueError(f"max_bytes must be positive, got {max_bytes}")
+        if max_duration_s is not None and not max_duration_s > 0:
+            raise ValueError(f"max_duration_s must be positive, got {max_duration_s}")
+        self.path = Path(path)
+        self.max_bytes = max_bytes
+        self.max_duration_s = max_duration_s
+        self.chunk_size = int(chunk_size)
+        self.compression = _compression(compression)
+        self.include_encoded = include_encoded
+        self._clock = clock
+        self.paths: list[Path] = []  # every file opened so far, in order
+        self._file: _File | None = None
+        self._next_ns = 0  # the next non-frame log time
+        self._sequence: dict[str, int] = {}  # the last message sequence number of each topic
+        self._closed = False
+        self._open()
+
+    # --- files ---
+
+    def _open(self) -> None:
+        path = rotated_path(self.path, len(self.paths))
+        path.parent.mkdir(parents=True, exist_ok=True)
+        stream = path.open("wb")
+        try:
+            writer = _Mcap(stream, chunk_size=self.chunk_size, compression=self.compression)
+            writer.start(profile="", library=LIBRARY)
+        except Exception:
+            stream.close()
+            raise
+        stream.flush()
+        self.paths.append(path)
+        self._file = _File(path, stream, writer, self._clock())
+
+    def _finish(self) -> None:
+        f, self._file = self._file, None
+        if f is None:
+            return
+        try:
+            f.mcap.finish()  # type: ignore[no-untyped-call]
+        finally:
+            f.stream.close()
+
+    def _due(self, f: _File) -> bool:
+        if self.max_bytes is not None and f.stream.tell() >= self.max_bytes:
+            return True
+        return self.max_duration_s is not None and self._clock() - f.opened_s >= self.max_duration_s
+
+    def _channel(self, f: _File, topic: str, schema: str | _ProtoType) -> int:
+        cid = f.channels.get(topic)
+        if cid is not None:
+            return cid
+        if isinstance(schema, str):
+            name, encoding, message_encoding = (
+                schema,
+                SchemaEncoding.JSONSchema,
+                MessageEncoding.JSON,
+            )
+            data = json.dumps(JSON_SCHEMAS[schema]).encode()
+        else:
+            name = schema.DESCRIPTOR.full_name
+            encoding, message_encoding = SchemaEncoding.Protobuf, MessageEncoding.Protobuf
+            data = build_file_descriptor_set(schema).SerializeToString()
+        sid = f.schemas.get(name)
+        if sid is None:
+            sid = f.schemas[name] = f.mcap.register_schema(name, encoding, data)
+        cid = f.channels[topic] = f.mcap.register_channel(topic, message_encoding, sid)
+        return cid
+
+    # --- writing ---
+
+    def _tick(self) -> int:
+        """The next non-frame log time: the bundle's wall-clock capture, plus 1 ns a message."""
+        t = self._next_ns
+        self._next_ns += 1
+        return t
+
+    def _put(
+        self,
+        f: _File,
+        topic: str,
+        schema: str | _ProtoType,
+        data: bytes,
+        t_ns: int | None = None,
+    ) -> None:
+        t = self._tick() if t_ns is None else t_ns
+        seq = self._sequence[topic] = self._sequence.get(topic, -1) + 1
+        f.mcap.add_message(
+            self._channel(f, topic, schema), log_time=t, data=data, publish_time=t, sequence=seq
+        )
+
+    def write(self, bundle: PlanBundle) -> None:
+        """Record one plan (from the hub's thread only)."""
+        if self._closed:
+            raise RuntimeError("McapWriter is closed")
+        if self._file is None:
+            self._open()
+        f = self._file
+        assert f is not None
+        ctx = bundle.context
+        # One wall-clock capture for the bundle; never older than the previous bundle's.
+        self._next_ns = max(time.time_ns(), self._next_ns)
+        cam = ctx.camera.strip("/") or "camera"
+        image = None if ctx.image is None else _raw_image(ctx.image, cam, ctx.stamp_ns)
+        try:
+            self._put(f, TOPIC_REQUEST, _REQUEST, _json(self._request(bundle)))
+            if image is not None:
+                self._put(f, f"/{cam}/image", RawImage, image.SerializeToString(), ctx.stamp_ns)
+            parts = {p.part_index: p for p in bundle.parts}
+            batches = {(b.part_index, b.level): b for b in bundle.candidates}
+            for lv in bundle.levels:
+                ann = level_annotations(
+                    lv,
+                    batches.get((lv.part_index, lv.level)),
+                    parts.get(lv.part_index),
+                    ctx.stamp_ns,
+                )
+                self._put(f, f"/{cam}/plan/level", ImageAnnotations, ann.SerializeToString())
+            if bundle.result is not None or bundle.choices:
+                ann = result_annotations(bundle)
+                self._put(f, f"/{cam}/plan/result", ImageAnnotations, ann.SerializeToString())
+            for msg in trace_messages(bundle, include_encoded=self.include_encoded):
+                self._put(f, TOPIC_TRACE, _TRACE, _json(msg))
+            reply = bundle.reply
+            if reply is None and bundle.result is not None:
+                reply = bundle.result.to_dict()
+            if reply is not None:
+                self._put(f, TOPIC_REPLY, _REPLY, _json(reply))
+            if bundle.error is not None:
+                code, message = bundle.error
+                t = self._tick()
+                log = Log(
+                    level=Log.ERROR,
+                    message=f"[{code}] {message}",
+                    name=ctx.service_id or "quadgrasp",
+                )
+                self._put(f, TOPIC_LOG, Log, _stamped(log, t).SerializeToString(), t)
+        finally:
+            f.stream.flush()  # every finished chunk to the OS: it survives a crash
+        if self._due(f):
+            self._finish()
+
+    @staticmethod
+    def _request(bundle: PlanBundle) -> dict[str, Any]:
+        ctx = bundle.context
+        image = None
+        if ctx.image is not None:
+            shape = ctx.image.shape
+            image = {
+                "width": int(shape[1]),
+                "height": int(shape[0]),
+                "channels": int(shape[2]) if len(shape) == 3 else 1,
+            }
+        return {
+            "camera": ctx.camera,
+            "frame_id": ctx.frame_id,
+            "stamp_ns": ctx.stamp_ns,
+            "request_id": ctx.request_id,
+            "service_id": ctx.service_id,
+            "sequence": ctx.sequence,
+            "image": image,
+            "gripper": {fl.name: getattr(ctx.gripper, fl.name) for fl in fields(ctx.gripper)},
+            "config": ctx.config.to_dict(),
+            "part": ctx.part,
+        }
+
+    def close(self) -> None:
+        """Finish the current file (summary and footer). Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self._finish()

@@ -1,0 +1,257 @@
+"""Every plan to Rerun: the camera image, each quadtree level, every candidate, the choice.
+
+Entities (image pixel coordinates throughout, under ``camera/``):
+
+- ``camera/image``: the frame; ``camera/boundary``: the paper's encoded boundary image of the
+  parts (0 background, 255 interior, 1..254 normal orientation).
+- ``camera/windows/level_{L}``: the kept quadtree windows of level L (Boxes2D).
+- ``camera/candidates/level_{L}``: every candidate's first contact (Points2D, coloured by
+  cost; class id = :class:`planner_core.Reason`, whose name the viewer shows).
+- ``camera/pairs/level_{L}``: each candidate's contact pair (LineStrips2D).
+- ``camera/grasp/part_{i}``: the chosen grasp of part i: its axis and both finger rectangles.
+- ``timing/level_{L}`` and ``timing/total``: milliseconds (Scalars); ``log``: TextLog.
+
+Timelines: ``frame`` (the camera's frame id), ``query`` (the plan's sequence number),
+``level`` (the quadtree level, to scrub level by level) and ``stamp`` (capture time).
+
+One long-lived RecordingStream per writer (each keeps threads and memory for the life of the
+process); the file is rotated by size with ``save(new_path)``.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+from numpy.typing import NDArray
+
+from planner_core import Reason
+from planner_core.collision import finger_corners
+from planner_core.overlay import REASON_COLOURS
+from service.sinks.base import PlanBundle
+
+_log = logging.getLogger("service.sinks.rerun")
+APPLICATION_ID = "quadgrasp"
+
+
+def blueprint() -> rrb.Blueprint:
+    """The layout the viewer opens on: the image with overlays (tabs: the plan, the contact
+    pairs, the boundary image), the timings and the log."""
+    grasps = "+ /camera/grasp/**"
+    views = rrb.Tabs(
+        rrb.Spatial2DView(
+            origin="camera",
+            name="plan",
+            contents=["+ /camera/image", "+ /camera/windows/**", "+ /camera/candidates/**", grasps],
+        ),
+        rrb.Spatial2DView(
+            origin="camera",
+            name="contact pairs",
+            contents=["+ /camera/image", "+ /camera/pairs/**", grasps],
+        ),
+        rrb.Spatial2DView(
+            origin="camera", name="boundary image", contents=["+ /camera/boundary", grasps]
+        ),
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            views,
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="timing", name="timing (ms)"),
+                rrb.TextLogView(origin="log", name="log"),
+                row_shares=[2, 1],
+            ),
+            column_shares=[3, 1],
+        ),
+        collapse_panels=True,
+    )
+
+
+def _annotations() -> rr.AnnotationContext:
+    """Class ids = Reason values, with their names and overlay colours (RGB)."""
+    return rr.AnnotationContext(
+        [
+            rr.ClassDescription(
+                info=rr.AnnotationInfo(id=int(r), label=r.label, color=REASON_COLOURS[r][::-1])
+            )
+            for r in Reason
+        ]
+    )
+
+
+def _cost_colours(cost: NDArray[np.float64]) -> NDArray[np.uint8]:
+    """Green (cost 0) to red (cost >= 1.4); grey where there is no cost."""
+    t = np.clip(np.nan_to_num(cost, nan=-1.0) / 1.4, 0.0, 1.0)
+    rgb = np.stack([255 * t, 255 * (1 - t), np.full_like(t, 40)], axis=1)
+    rgb[np.isnan(cost)] = 150
+    return rgb.astype(np.uint8)
+
+
+class RerunWriter:
+    """Writes plan bundles to an .rrd file (rotated by size) and/or a live viewer.
+
+    Parameters
+    ----------
+    path : Path, optional
+        The .rrd file; rotated files are ``name-0001.rrd``, ``name-0002.rrd``, ...
+    connect_url : str, optional
+        A viewer's gRPC URL (e.g. ``rerun+http://127.0.0.1:9876/proxy``) to stream to.
+    max_bytes : int
+        Rotate the file once it is larger than this (checked after each plan).
+    """
+
+    def __init__(
+        self,
+        path: Path | None = None,
+        *,
+        connect_url: str | None = None,
+        max_bytes: int = 512 * 1024 * 1024,
+    ) -> None:
+        if path is None and connect_url is None:
+            raise ValueError("RerunWriter needs a path or a connect_url")
+        self.path = path
+        self.max_bytes = max_bytes
+        self.files: list[Path] = []
+        self._rec = rr.RecordingStream(APPLICATION_ID)
+        if connect_url is not None:
+            self._rec.connect_grpc(connect_url, default_blueprint=blueprint())
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._open(path)
+
+    def _open(self, path: Path) -> None:
+        """Start writing to ``path``, with the blueprint and the static data."""
+        self._rec.save(path, default_blueprint=blueprint())
+        self._rec.log("camera", _annotations(), static=True)
+        self.files.append(path)
+
+    def _rotate_if_large(self) -> None:
+        """Continue in the next file once the current one exceeds ``max_bytes``."""
+        if self.path is None or not self.files:
+            return
+        self._rec.flush()
+        current = self.files[-1]
+        if current.exists() and current.stat().st_size > self.max_bytes:
+            nxt = self.path.with_name(f"{self.path.stem}-{len(self.files):04d}{self.path.suffix}")
+            _log.info("rotating rerun recording to %s", nxt)
+            self._open(nxt)
+
+    def write(self, bundle: PlanBundle) -> None:
+        """Log one plan."""
+        rec, ctx = self._rec, bundle.context
+        rec.reset_time()
+        rec.set_time("frame", sequence=ctx.frame_id)
+        rec.set_time("query", sequence=ctx.sequence)
+        rec.set_time("stamp", timestamp=ctx.stamp_ns * 1e-9)
+        if bundle.error is not None:
+            code, message = bundle.error
+            rec.log(
+                "log",
+                rr.TextLog(
+                    f"query={ctx.sequence} camera={ctx.camera} {code}: {message}",
+                    level=rr.TextLogLevel.ERROR,
+                ),
+            )
+        image = ctx.image
+        if image is None:
+            return
+        rec.log(
+            "camera/image",
+            rr.Image(image, color_model="BGR") if image.ndim == 3 else rr.Image(image),
+        )
+        if bundle.parts:
+            h, w = int(image.shape[0]), int(image.shape[1])
+            boundary = np.zeros((h, w), np.uint8)
+            for part in bundle.parts:
+                ox, oy = part.origin_xy
+                ph, pw = part.encoded.shape
+                x0, y0, x1, y1 = max(ox, 0), max(oy, 0), min(ox + pw, w), min(oy + ph, h)
+                crop = part.encoded[y0 - oy : y1 - oy, x0 - ox : x1 - ox]
+                boundary[y0:y1, x0:x1] = np.maximum(boundary[y0:y1, x0:x1], crop)
+            rec.log("camera/boundary", rr.Image(boundary))
+        self._log_levels(bundle)
+        self._log_choice(bundle)
+        self._rotate_if_large()
+
+    def _log_levels(self, bundle: PlanBundle) -> None:
+        """Windows, candidates and timings of every level (on the ``level`` timeline)."""
+        rec = self._rec
+        by_level: dict[int, list[int]] = {}
+        for i, ev in enumerate(bundle.levels):
+            by_level.setdefault(ev.level, []).append(i)
+        for level, indices in sorted(by_level.items()):
+            rec.set_time("level", sequence=level)
+            events = [bundle.levels[i] for i in indices]
+            batches = [b for b in bundle.candidates if b.level == level]
+            boxes = np.concatenate([e.windows_xyxy for e in events]) if events else np.zeros((0, 4))
+            rec.log(
+                f"camera/windows/level_{level}",
+                rr.Boxes2D(array=boxes, array_format=rr.Box2DFormat.XYXY, colors=[(70, 130, 255)]),
+            )
+            if batches:
+                p1 = np.concatenate([b.p1 for b in batches])
+                p2 = np.concatenate([b.p2 for b in batches])
+                cost = np.concatenate([b.cost for b in batches])
+                reason = np.concatenate([b.reason for b in batches]).astype(np.uint16)
+                # The reason's name comes from the annotation context (class ids): no
+                # per-candidate strings to build on this thread.
+                rec.log(
+                    f"camera/candidates/level_{level}",
+                    rr.Points2D(p1, colors=_cost_colours(cost), class_ids=reason, radii=2.0),
+                )
+                ok = np.isfinite(p2).all(axis=1)
+                strips = np.stack([p1[ok], p2[ok]], axis=1)
+                rec.log(
+                    f"camera/pairs/level_{level}",
+                    rr.LineStrips2D(strips, colors=_cost_colours(cost[ok]), radii=0.5),
+                )
+            rec.log(f"timing/level_{level}", rr.Scalars(sum(e.time_ms for e in events)))
+        if bundle.result is not None:
+            rec.log("timing/total", rr.Scalars(bundle.result.timing.total_ms))
+
+    def _log_choice(self, bundle: PlanBundle) -> None:
+        """The chosen grasp of each part, with both finger rectangles."""
+        rec, gripper = self._rec, bundle.context.gripper
+        rec.reset_time()
+        rec.set_time("frame", sequence=bundle.context.frame_id)
+        rec.set_time("query", sequence=bundle.context.sequence)
+        rec.set_time("stamp", timestamp=bundle.context.stamp_ns * 1e-9)
+        for choice in bundle.choices:
+            path = f"camera/grasp/part_{choice.part_index}"
+            g = choice.grasp
+            if g is None:
+                rec.log(path, rr.Clear(recursive=True))
+                continue
+            d = np.subtract(g.p2, g.p1)
+            u = d / max(float(np.hypot(*d)), 1e-9)
+            strips = [np.array([g.p1, g.p2])]
+            for contact, out in ((g.p1, -u), (g.p2, u)):
+                corners = finger_corners(contact, (float(out[0]), float(out[1])), gripper)
+                strips.append(np.vstack([corners, corners[:1]]))
+            rec.log(
+                path,
+                rr.LineStrips2D(
+                    strips,
+                    colors=[(60, 255, 60), (0, 160, 255), (0, 160, 255)],
+                    labels=[f"#{choice.part_index} c={g.cost:.2f} L{g.level}", "", ""],
+                    radii=1.0,
+                ),
+            )
+        if bundle.result is not None:
+            rec.log(
+                "log",
+                rr.TextLog(
+                    f"plan query={bundle.context.sequence} frame={bundle.context.frame_id} "
+                    f"status={bundle.result.status} parts={len(bundle.result.parts)} "
+                    f"total_ms={bundle.result.timing.total_ms:.2f}",
+                    level=rr.TextLogLevel.INFO,
+                ),
+            )
+
+    def close(self) -> None:
+        """Flush and disconnect (the file's footer is written)."""
+        self._rec.flush()
+        self._rec.disconnect()

@@ -1,0 +1,568 @@
+"""McapWriter: real plans written through a SinkHub, read back with mcap's own readers."""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import math
+import os
+import selectors
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from collections import Counter
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import numpy as np
+import pytest
+from mcap.decoder import DecoderFactory
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, Message, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
+
+from planner_core import Gripper, Reason, plan_grasp
+from planner_core.collision import finger_corners
+from planner_core.scenes import demo_scene
+from service.sinks.base import PlanBundle, PlanContext, PlanRecorder, SinkHub
+from service.sinks.mcap_writer import JSON_SCHEMAS, McapWriter, rotated_path
+
+STAMP = 1_700_000_000_000_000_000
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def make_bundle(
+    shape: str = "u_shape",
+    *,
+    frame_id: int = 3,
+    colour: bool = False,
+    size_hw: tuple[int, int] = (480, 640),
+) -> PlanBundle:
+    img = demo_scene(shape, size_hw=size_hw).image
+    if colour:
+        img = np.ascontiguousarray(np.dstack([img, img // 2, 255 - img]))
+    ctx = PlanContext(
+        camera="cam0",
+        frame_id=frame_id,
+        stamp_ns=STAMP + frame_id * 1_000_000,
+        image=img,
+        gripper=Gripper(),
+        request_id=f"r{frame_id}",
+        service_id="svc",
+        sequence=frame_id,
+    )
+    rec = PlanRecorder(ctx)
+    plan_grasp(img, gripper=ctx.gripper, trace=rec)
+    return rec.bundle
+
+
+def error_bundle() -> PlanBundle:
+    ctx = PlanContext(
+        camera="-",
+        frame_id=0,
+        stamp_ns=STAMP,
+        image=None,
+        gripper=Gripper(),
+        request_id="bad1",
+        service_id="svc",
+    )
+    return PlanBundle(ctx, error=("unknown_camera", "no frame received from camera 'cam9'"))
+
+
+def write(path: Path, bundles: list[PlanBundle], **kwargs: Any) -> McapWriter:
+    writer = McapWriter(path, **kwargs)
+    hub = SinkHub([writer])
+    for b in bundles:
+        assert hub.submit(b)
+    hub.close()
+    assert hub.stats()["failures"] == 0
+    assert hub.stats()["written"] == len(bundles)
+    return writer
+
+
+class JsonDecoderFactory(DecoderFactory):
+    """JSON messages with a JSON Schema: parsed strictly (a NaN token is an error)."""
+
+    def decoder_for(
+        self, message_encoding: str, schema: Schema | None
+    ) -> Callable[[bytes], Any] | None:
+        if message_encoding != "json" or schema is None or schema.encoding != "jsonschema":
+            return None
+        return lambda data: json.loads(data, parse_constant=_no_constant)
+
+
+def _no_constant(name: str) -> Any:
+    raise ValueError(f"non-JSON constant {name}")
+
+
+Decoded = tuple[str, Schema | None, Channel, Message, Any]
+
+
+def read(path: Path) -> list[Decoded]:
+    """Every message of a finished file, decoded, with the seeking reader."""
+    with path.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[ProtobufDecoderFactory(), JsonDecoderFactory()])
+        return [
+            (ch.topic, sc, ch, msg, dec)
+            for sc, ch, msg, dec in reader.iter_decoded_messages(log_time_order=False)
+        ]
+
+
+def by_topic(decoded: list[Decoded]) -> dict[str, list[Any]]:
+    out: dict[str, list[Any]] = {}
+    for topic, _, _, _, dec in decoded:
+        out.setdefault(topic, []).append(dec)
+    return out
+
+
+@pytest.fixture(scope="module")
+def bundle() -> PlanBundle:
+    return make_bundle()
+
+
+@pytest.fixture(scope="module")
+def written(bundle: PlanBundle, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("mcap") / "plan.mcap"
+    write(path, [bundle])
+    return path
+
+
+def test_schemas_channels_and_encodings(written: Path) -> None:
+    with written.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    schemas = {s.id: s for s in summary.schemas.values()}
+    channels = {c.topic: c for c in summary.channels.values()}
+    expected = {
+        "/cam0/image": ("protobuf", "foxglove.RawImage", "protobuf"),
+        "/cam0/plan/level": ("protobuf", "foxglove.ImageAnnotations", "protobuf"),
+        "/cam0/plan/result": ("protobuf", "foxglove.ImageAnnotations", "protobuf"),
+        "/quadgrasp/request": ("json", "quadgrasp.PlanRequest", "jsonschema"),
+        "/quadgrasp/reply": ("json", "quadgrasp.PlanReply", "jsonschema"),
+        "/quadgrasp/trace": ("json", "quadgrasp.TraceEvent", "jsonschema"),
+    }
+    assert set(channels) == set(expected)
+    for topic, (msg_enc, schema_name, schema_enc) in expected.items():
+        ch = channels[topic]
+        assert ch.message_encoding == msg_enc
+        assert schemas[ch.schema_id].name == schema_name
+        assert schemas[ch.schema_id].encoding == schema_enc
+        if schema_enc == "jsonschema":
+            schema = json.loads(schemas[ch.schema_id].data)
+            jsonschema.Draft202012Validator.check_schema(schema)
+            assert schema == JSON_SCHEMAS[schema_name]
+    # The two annotation topics share one schema record.
+    assert channels["/cam0/plan/level"].schema_id == channels["/cam0/plan/result"].schema_id
+    assert summary.chunk_indexes
+    assert {c.compression for c in summary.chunk_indexes} <= {"zstd", "lz4"}
+
+
+def test_message_counts_match_the_trace(bundle: PlanBundle, written: Path) -> None:
+    counts = Counter(topic for topic, *_ in read(written))
+    assert len(bundle.levels) >= 2
+    assert counts == {
+        "/cam0/image": 1,
+        "/quadgrasp/request": 1,
+        "/cam0/plan/level": len(bundle.levels),
+        "/cam0/plan/result": 1,
+        "/quadgrasp/trace": len(bundle.parts)
+        + len(bundle.levels)
+        + len(bundle.candidates)
+        + len(bundle.choices),
+        "/quadgrasp/reply": 1,
+    }
+
+
+def test_json_messages_follow_their_schemas(bundle: PlanBundle, written: Path) -> None:
+    for _, schema, _, _, dec in read(written):
+        if schema is not None and schema.encoding == "jsonschema":
+            jsonschema.validate(dec, json.loads(schema.data))
+    topics = by_topic(read(written))
+    (request,) = topics["/quadgrasp/request"]
+    assert request["camera"] == "cam0"
+    assert request["frame_id"] == 3
+    assert request["stamp_ns"] == bundle.context.stamp_ns
+    assert request["request_id"] == "r3"
+    assert request["service_id"] == "svc"
+    assert request["gripper"] == dataclasses.asdict(Gripper())
+    assert request["image"] == {"width": 640, "height": 480, "channels": 1}
+    (reply,) = topics["/quadgrasp/reply"]
+    assert bundle.result is not None
+    assert reply == json.loads(json.dumps(bundle.result.to_dict()))
+    kinds = [m["kind"] for m in topics["/quadgrasp/trace"]]
+    assert Counter(kinds) == {
+        "part": len(bundle.parts),
+        "level": len(bundle.levels),
+        "candidates": len(bundle.candidates),
+        "choice": len(bundle.choices),
+    }
+    batches = [m for m in topics["/quadgrasp/trace"] if m["kind"] == "candidates"]
+    for msg, batch in zip(batches, bundle.candidates, strict=True):
+        assert msg["count"] == len(batch)
+        assert msg["reason"] == batch.reason.tolist()
+        assert np.allclose(np.array(msg["p1"], dtype=float), batch.p1)
+        assert sum(msg["counts"].values()) == len(batch)
+    # Parts first, then each level followed by its own candidates, then the choices.
+    trace = topics["/quadgrasp/trace"]
+    assert kinds[: len(bundle.parts)] == ["part"] * len(bundle.parts)
+    assert kinds[-len(bundle.choices) :] == ["choice"] * len(bundle.choices)
+    for i, msg in enumerate(trace):
+        if msg["kind"] == "level":
+            nxt = trace[i + 1]
+            assert nxt["kind"] == "candidates"
+            assert (nxt["part_index"], nxt["level"]) == (msg["part_index"], msg["level"])
+
+
+def test_raw_image_round_trips_mono_and_bgr(tmp_path: Path) -> None:
+    mono, bgr = make_bundle(), make_bundle(frame_id=4, colour=True)
+    path = tmp_path / "img.mcap"
+    write(path, [mono, bgr])
+    images = [(msg, dec) for topic, _, _, msg, dec in read(path) if topic == "/cam0/image"]
+    assert len(images) == 2
+    for (msg, img), b, enc in zip(images, [mono, bgr], ["mono8", "bgr8"], strict=True):
+        src = b.context.image
+        assert src is not None
+        h, w = src.shape[:2]
+        channels = 1 if src.ndim == 2 else 3
+        assert (img.encoding, img.width, img.height, img.step) == (enc, w, h, w * channels)
+        assert img.frame_id == "cam0"
+        assert img.timestamp.ToNanoseconds() == b.context.stamp_ns
+        assert msg.log_time == msg.publish_time == b.context.stamp_ns
+        pixels = np.frombuffer(img.data, np.uint8).reshape(src.shape)
+        np.testing.assert_array_equal(pixels, src)
+
+
+def _xy(points: Any) -> np.ndarray:
+    return np.array([(p.x, p.y) for p in points], dtype=float)
+
+
+def test_level_annotations_show_windows_and_candidates(bundle: PlanBundle, written: Path) -> None:
+    levels = by_topic(read(written))["/cam0/plan/level"]
+    for ann, event, batch in zip(levels, bundle.levels, bundle.candidates, strict=True):
+        assert (batch.part_index, batch.level) == (event.part_index, event.level)
+        assert ann.timestamp.ToNanoseconds() == bundle.context.stamp_ns
+        meta = {kv.key: kv.value for kv in ann.metadata}
+        assert meta == {"part_index": str(event.part_index), "level": str(event.level)}
+        loops = [p for p in ann.points if p.type == p.LINE_LOOP]
+        assert len(loops) == len(event.windows_xyxy)
+        for loop, (x0, y0, x1, y1) in zip(loops, event.windows_xyxy, strict=True):
+            # Foxglove's origin is the top-left pixel's corner; the planner's is its centre.
+            want = np.array([(x0, y0), (x1, y0), (x1, y1), (x0, y1)]) + 0.5
+            np.testing.assert_allclose(_xy(loop.points), want)
+        dots = [p for p in ann.points if p.type == p.POINTS]
+        assert sum(len(p.points) for p in dots) == len(batch)
+        colours = {}
+        for p in dots:
+            c = p.outline_color
+            colours[(round(c.r, 2), round(c.g, 2), round(c.b, 2))] = _xy(p.points)
+        for reason in Reason:
+            sel = batch.reason == reason
+            if sel.any():
+                rgb = {
+                    Reason.ACCEPTED: (0.0, 1.0, 0.0),  # green
+                    Reason.COST: (1.0, 0.55, 0.0),  # orange
+                    Reason.COLLISION: (1.0, 0.0, 0.0),  # red
+                    Reason.WIDTH: (1.0, 0.0, 1.0),  # magenta
+                    Reason.NO_OPPOSITE: (0.63, 0.63, 0.63),  # grey
+                }[reason]
+                np.testing.assert_allclose(colours[rgb], batch.p1[sel] + 0.5)
+        assert len(ann.texts) == 1
+        assert f"level {event.level}" in ann.texts[0].text
+
+
+def test_result_annotation_shows_axis_fingers_and_cost(bundle: PlanBundle, written: Path) -> None:
+    (ann,) = by_topic(read(written))["/cam0/plan/result"]
+    assert bundle.result is not None
+    g = bundle.result.grasp
+    assert g is not None
+    strips = [p for p in ann.points if p.type == p.LINE_STRIP]
+    loops = [p for p in ann.points if p.type == p.LINE_LOOP]
+    assert len(strips) == 1
+    np.testing.assert_allclose(_xy(strips[0].points), np.array([g.p1, g.p2]) + 0.5)
+    u = (np.array(g.p2) - np.array(g.p1)) / math.dist(g.p1, g.p2)
+    want1 = finger_corners(g.p1, (-u[0], -u[1]), bundle.context.gripper) + 0.5
+    want2 = finger_corners(g.p2, (u[0], u[1]), bundle.context.gripper) + 0.5
+    assert len(loops) == 2
+    np.testing.assert_allclose(_xy(loops[0].points), want1)
+    np.testing.assert_allclose(_xy(loops[1].points), want2)
+    # The fingers lie outside the jaw gap: finger 1 beyond p1, finger 2 beyond p2.
+    assert np.all((want1 - 0.5 - np.array(g.p1)) @ u <= 1e-9)
+    assert np.all((want2 - 0.5 - np.array(g.p2)) @ u >= -1e-9)
+    assert any(f"cost {g.cost:.3f}" in t.text for t in ann.texts)
+
+
+def test_nan_is_null_in_json(bundle: PlanBundle, tmp_path: Path) -> None:
+    batch = bundle.candidates[0]
+    p2 = batch.p2.copy()
+    p2[0] = np.nan
+    cost = batch.cost.copy()
+    cost[0] = np.inf
+    nan_batch = dataclasses.replace(batch, p2=p2, cost=cost)
+    nan_bundle = dataclasses.replace(bundle, candidates=[nan_batch, *bundle.candidates[1:]])
+    path = tmp_path / "nan.mcap"
+    write(path, [nan_bundle])
+    trace = by_topic(read(path))["/quadgrasp/trace"]  # strict parsing: no NaN token
+    (msg,) = [m for m in trace if m["kind"] == "candidates" and m["level"] == batch.level]
+    assert msg["p2"][0] == [None, None]
+    assert msg["cost"][0] is None
+    assert msg["p2"][1] == batch.p2[1].tolist()
+
+
+def test_error_bundle_is_a_log_message(bundle: PlanBundle, tmp_path: Path) -> None:
+    path = tmp_path / "err.mcap"
+    write(path, [error_bundle(), bundle])
+    topics = by_topic(read(path))
+    (log,) = topics["/quadgrasp/log"]
+    assert log.level == log.ERROR
+    assert "unknown_camera" in log.message
+    assert "cam9" in log.message
+    assert log.name == "svc"
+    assert log.timestamp.ToNanoseconds() > 0
+    requests = topics["/quadgrasp/request"]
+    assert [r["request_id"] for r in requests] == ["bad1", "r3"]
+    assert requests[0]["image"] is None
+    assert "/-/image" not in topics  # the refused request had no frame
+    assert len(topics["/cam0/image"]) == 1
+    assert len(topics["/quadgrasp/reply"]) == 1  # the error bundle has neither reply nor result
+
+
+def test_log_times(tmp_path: Path) -> None:
+    bundles = [make_bundle(frame_id=i) for i in (5, 6)]
+    path = tmp_path / "times.mcap"
+    before = time.time_ns()
+    write(path, bundles)
+    after = time.time_ns()
+    decoded = read(path)
+    frames = [m.log_time for t, _, _, m, _ in decoded if t == "/cam0/image"]
+    assert frames == [b.context.stamp_ns for b in bundles]
+    times = [m.log_time for t, _, _, m, _ in decoded if t != "/cam0/image"]
+    assert all(before <= t <= after + 1000 for t in times)
+    assert len(set(times)) == len(times)  # strictly increasing: one ns apart within a bundle
+    assert times == sorted(times)  # in file order
+
+
+def test_rotation_by_size(tmp_path: Path) -> None:
+    bundles = [make_bundle(frame_id=i, size_hw=(240, 320)) for i in range(3)]
+    path = tmp_path / "rot.mcap"
+    writer = write(path, bundles, max_bytes=1)
+    assert writer.paths == [
+        path,
+        tmp_path / "rot-0001.mcap",
+        tmp_path / "rot-0002.mcap",
+    ]
+    assert writer.paths == [rotated_path(path, i) for i in range(3)]
+    assert sorted(tmp_path.iterdir()) == sorted(writer.paths)  # no empty trailing file
+    frames: list[int] = []
+    for p in writer.paths:
+        decoded = read(p)  # each one finished: summary and footer
+        topics = by_topic(decoded)
+        assert len(topics["/cam0/image"]) == 1
+        assert len(topics["/quadgrasp/request"]) == 1
+        frames.extend(r["frame_id"] for r in topics["/quadgrasp/request"])
+    assert frames == [0, 1, 2]
+
+
+def test_rotation_by_duration(tmp_path: Path) -> None:
+    path = tmp_path / "age.mcap"
+    now = [100.0]
+    writer = McapWriter(path, max_duration_s=60.0, clock=lambda: now[0])
+    small = make_bundle(size_hw=(240, 320))
+    writer.write(small)
+    now[0] += 59.0
+    writer.write(small)  # the same file: 59 s old
+    writer.write(small)
+    now[0] += 1.0
+    writer.write(small)  # still the first file: its age is checked after writing, then closed
+    assert writer.paths == [path]
+    now[0] += 3600.0
+    writer.write(small)  # the second file, opened for this bundle
+    writer.close()
+    assert writer.paths == [path, tmp_path / "age-0001.mcap"]
+    assert [len(by_topic(read(p))["/cam0/image"]) for p in writer.paths] == [4, 1]
+
+
+@pytest.mark.parametrize("compression", ["lz4", "none"])
+def test_other_compressions(bundle: PlanBundle, tmp_path: Path, compression: str) -> None:
+    path = tmp_path / f"{compression}.mcap"
+    write(path, [bundle], compression=compression)
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    assert {c.compression for c in summary.chunk_indexes} == {
+        "" if compression == "none" else compression
+    }
+    assert len(by_topic(read(path))["/cam0/plan/level"]) == len(bundle.levels)
+    with pytest.raises(ValueError, match="compression"):
+        McapWriter(tmp_path / "x.mcap", compression="gzip")
+
+
+def test_close_is_idempotent_and_final(bundle: PlanBundle, tmp_path: Path) -> None:
+    writer = McapWriter(tmp_path / "c.mcap")
+    writer.close()
+    writer.close()
+    with pytest.raises(RuntimeError):
+        writer.write(bundle)
+    assert read(tmp_path / "c.mcap") == []  # an empty but valid file
+
+
+def test_bad_image_is_refused_before_anything_is_written(
+    bundle: PlanBundle, tmp_path: Path
+) -> None:
+    ctx = dataclasses.replace(bundle.context, image=np.zeros((4, 4), np.float32))
+    writer = McapWriter(tmp_path / "bad.mcap")
+    with pytest.raises(ValueError, match="uint8"):
+        writer.write(dataclasses.replace(bundle, context=ctx))
+    writer.write(bundle)
+    writer.close()
+    assert Counter(t for t, *_ in read(tmp_path / "bad.mcap"))["/quadgrasp/request"] == 1
+
+
+@dataclasses.dataclass
+class Recovered:
+    """What StreamReader got out of a file until the first damaged record."""
+
+    topics: dict[str, list[Message]]
+    schemas: dict[str, Schema]
+    error: Exception | None
+
+
+def recover(path: Path) -> Recovered:
+    """Read a file sequentially, as far as it goes."""
+    channels: dict[int, str] = {}
+    schemas: dict[str, Schema] = {}
+    out: dict[str, list[Message]] = {}
+    error: Exception | None = None
+    with path.open("rb") as f:
+        try:
+            for record in StreamReader(f).records:
+                if isinstance(record, Schema):
+                    schemas[record.name] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record.topic
+                elif isinstance(record, Message):
+                    out.setdefault(channels[record.channel_id], []).append(record)
+        except Exception as exc:  # the truncated end: EndOfFile, or a cut chunk
+            error = exc
+    return Recovered(out, schemas, error)
+
+
+def _seeking_reader_count(path: Path) -> int | None:
+    """Messages the seeking reader gets, or None when it refuses the file."""
+    with path.open("rb") as f:
+        try:
+            return sum(1 for _ in make_reader(f).iter_messages())
+        except (McapError, ValueError, OSError, EOFError):
+            return None
+
+
+KILLED_WRITER = textwrap.dedent(
+    """
+    import sys, time
+    sys.path.insert(0, {root!r})
+    sys.path.insert(0, {tests!r})
+    from test_mcap_writer import make_bundle
+    from service.sinks.base import SinkHub
+    from service.sinks.mcap_writer import McapWriter
+
+    bundles = [make_bundle(frame_id=i, size_hw=(240, 320)) for i in range(3)]
+    hub = SinkHub([McapWriter(sys.argv[1], chunk_size=64 * 1024)])
+    for b in bundles:
+        hub.submit(b)
+    while hub.stats()["written"] < 3:
+        time.sleep(0.01)
+    print("written", flush=True)
+    time.sleep(60)
+    """
+)
+
+
+def test_killed_writer_leaves_a_recoverable_file(tmp_path: Path) -> None:
+    path = tmp_path / "killed.mcap"
+    script = KILLED_WRITER.format(root=str(ROOT), tests=str(Path(__file__).parent))
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script, str(path)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+    try:
+        assert proc.stdout is not None
+        sel = selectors.DefaultSelector()
+        sel.register(proc.stdout, selectors.EVENT_READ)
+        assert sel.select(timeout=60), "the writer process never reported"
+        line = proc.stdout.readline()
+        assert line.strip() == "written", proc.stderr.read() if proc.stderr else ""
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+        for pipe in (proc.stdout, proc.stderr):
+            if pipe is not None:
+                pipe.close()
+    assert proc.returncode == -signal.SIGKILL
+    got = recover(path)
+    topics = got.topics
+    assert isinstance(got.error, McapError)  # no footer: the stream just ends
+    # Each 240x320 frame (77 kB) overflows the 64 kB chunk, so it closes a chunk at once: every
+    # frame is on disk, with the messages before it; only the last bundle's tail was in memory.
+    assert len(topics["/cam0/image"]) == 3
+    assert len(topics["/quadgrasp/reply"]) == 2
+    assert len(topics["/quadgrasp/request"]) == 3
+    decode = ProtobufDecoderFactory().decoder_for("protobuf", got.schemas["foxglove.RawImage"])
+    assert decode is not None
+    want = make_bundle(frame_id=2, size_hw=(240, 320)).context.image
+    assert want is not None
+    img = decode(topics["/cam0/image"][2].data)
+    np.testing.assert_array_equal(np.frombuffer(img.data, np.uint8).reshape(240, 320), want)
+    assert _seeking_reader_count(path) in (None, 0, 1, 2, 3)  # it may refuse; no crash
+
+
+def test_file_cut_mid_chunk_recovers_the_chunks_before(tmp_path: Path) -> None:
+    """A copy of a file still being written (never closed), then cut inside its last chunk."""
+    path = tmp_path / "open.mcap"
+    writer = McapWriter(path, chunk_size=16 * 1024)
+    for i in range(4):
+        writer.write(make_bundle(frame_id=i, size_hw=(240, 320)))
+    data = path.read_bytes()  # flushed after each bundle: complete chunks are all here
+    writer.close()
+    whole = tmp_path / "whole.mcap"
+    whole.write_bytes(data)
+    got_whole = recover(whole)
+    assert isinstance(got_whole.error, McapError)  # no footer
+    assert len(got_whole.topics["/cam0/image"]) == 4
+    assert len(got_whole.topics["/quadgrasp/reply"]) >= 3
+    assert _seeking_reader_count(whole) is None  # the seeking reader refuses it
+
+    # Where the chunks are: the finished file starts with the same bytes.
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    inside = [c for c in chunks if c.chunk_start_offset + c.chunk_length <= len(data)]
+    assert len(inside) >= 4
+    last = inside[-1]
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: last.chunk_start_offset + last.chunk_length // 2])
+    with whole.open("rb") as f:
+        in_chunks: list[list[Message]] = []
+        with contextlib.suppress(McapError):
+            for record in StreamReader(f, emit_chunks=True).records:
+                if isinstance(record, Chunk):
+                    in_chunks.append([r for r in breakup_chunk(record) if isinstance(r, Message)])
+    assert len(in_chunks) == len(inside)
+    got_cut = recover(cut)
+    assert got_cut.error is not None
+    recovered = [m for msgs in got_cut.topics.values() for m in msgs]
+    before_last = [m for msgs in in_chunks[:-1] for m in msgs]
+    assert len(recovered) == len(before_last)  # every complete chunk, nothing of the cut one
+    assert sorted((m.channel_id, m.sequence, m.log_time) for m in recovered) == sorted(
+        (m.channel_id, m.sequence, m.log_time) for m in before_last
+    )
+    assert len(got_cut.topics["/cam0/image"]) >= 3

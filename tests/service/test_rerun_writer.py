@@ -1,0 +1,174 @@
+"""The Rerun sink: files read back with rerun's own reader match the planner's trace."""
+
+from __future__ import annotations
+
+import collections
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner_core import Gripper, PlannerConfig, plan_grasp
+from planner_core.scenes import demo_scene
+from service.sinks.base import PlanBundle, PlanContext, PlanRecorder, SinkHub
+from service.sinks.rerun_writer import RerunWriter
+
+rerun_chunk = pytest.importorskip("rerun.chunk")
+
+
+def _bundle(shape: str, sequence: int, **cfg: object) -> PlanBundle:
+    img = np.ascontiguousarray(demo_scene(shape).image)
+    ctx = PlanContext(
+        camera="cam0",
+        frame_id=10 + sequence,
+        stamp_ns=1_700_000_000 * 10**9,
+        image=img,
+        gripper=Gripper(),
+        request_id=f"r{sequence}",
+        service_id="svc",
+        sequence=sequence,
+    )
+    rec = PlanRecorder(ctx)
+    plan_grasp(img, gripper=ctx.gripper, config=PlannerConfig(**cfg), trace=rec)  # type: ignore[arg-type]
+    return rec.bundle
+
+
+def _rows(path: Path) -> collections.Counter[str]:
+    """Rows per entity path, from rerun's own reader."""
+    rows: collections.Counter[str] = collections.Counter()
+    for chunk in rerun_chunk.RrdReader(path).store().stream():
+        rows[str(chunk.entity_path)] += chunk.num_rows
+    return rows
+
+
+def test_every_level_and_candidate_is_recorded(tmp_path: Path) -> None:
+    path = tmp_path / "plans.rrd"
+    bundles = [_bundle("u_shape", 0, early_stop=False), _bundle("circle", 1)]
+    hub = SinkHub([RerunWriter(path)])
+    for b in bundles:
+        assert hub.submit(b)
+    hub.close()
+    assert hub.stats()["written"] == 2
+    rows = _rows(path)
+    assert rows["/camera/image"] == 2
+    assert rows["/camera/boundary"] == 2
+    # One row per level per plan for windows, candidates and pairs: entity paths per level.
+    levels = collections.Counter(ev.level for b in bundles for ev in b.levels)
+    assert set(levels) == {1, 2, 3, 4, 5}
+    for level, n in levels.items():
+        assert rows[f"/camera/windows/level_{level}"] == n
+        assert rows[f"/camera/candidates/level_{level}"] == n
+        assert rows[f"/camera/pairs/level_{level}"] == n
+        assert rows[f"/timing/level_{level}"] == n
+    assert rows["/timing/total"] == 2
+    assert rows["/camera/grasp/part_0"] == 2
+    assert rows["/log"] == 2
+    # And the number of candidate points logged equals the trace's.
+    points = 0
+    for chunk in rerun_chunk.RrdReader(path).store().stream():
+        if str(chunk.entity_path).startswith("/camera/candidates/"):
+            batch = chunk.to_record_batch()
+            column = batch.column(batch.schema.get_field_index("Points2D:positions"))
+            points += sum(len(v) for v in column.to_pylist())
+    assert points == sum(len(c) for b in bundles for c in b.candidates)
+
+
+def test_errors_are_text_logs_and_images_are_optional(tmp_path: Path) -> None:
+    path = tmp_path / "err.rrd"
+    writer = RerunWriter(path)
+    writer.write(
+        PlanBundle(
+            PlanContext("cam0", 0, 0, None, Gripper(), sequence=3),
+            error=("unknown_camera", "no frame received from camera 'cam0'"),
+        )
+    )
+    writer.close()
+    rows = _rows(path)
+    assert rows["/log"] == 1
+    assert "/camera/image" not in rows
+
+
+def test_files_rotate_by_size(tmp_path: Path) -> None:
+    path = tmp_path / "rot.rrd"
+    writer = RerunWriter(path, max_bytes=200_000)
+    for i in range(4):
+        writer.write(_bundle("square", i))
+    writer.close()
+    assert len(writer.files) >= 2
+    assert writer.files[1].name == "rot-0001.rrd"
+    total = sum(_rows(f)["/camera/image"] for f in writer.files)
+    assert total == 4
+    for f in writer.files:  # every file carries the static annotation context
+        assert _rows(f)["/camera"] == 1
+
+
+def test_a_failing_writer_never_breaks_planning_and_a_full_queue_drops(tmp_path: Path) -> None:
+    class Broken:
+        def write(self, bundle: PlanBundle) -> None:
+            raise OSError("disk full")
+
+        def close(self) -> None:
+            pass
+
+    class Slow:
+        def write(self, bundle: PlanBundle) -> None:
+            time.sleep(0.2)
+
+        def close(self) -> None:
+            pass
+
+    hub = SinkHub([Broken()])
+    assert hub.submit(_bundle("circle", 0))
+    hub.close()
+    assert hub.stats()["failures"] == 1
+    slow = SinkHub([Slow()], queue_depth=1)
+    b = _bundle("circle", 1)
+    accepted = [slow.submit(b) for _ in range(5)]
+    slow.close()
+    assert not all(accepted)
+    assert slow.stats()["dropped"] == accepted.count(False) > 0
+
+
+def test_grasp_plan_writes_an_rrd(tmp_path: Path) -> None:
+    import cv2
+
+    png = tmp_path / "scene.png"
+    cv2.imwrite(str(png), np.asarray(demo_scene("hexagon").image))
+    rrd = tmp_path / "one.rrd"
+    out = subprocess.run(
+        [sys.executable, "-m", "service.plan_cli", str(png), "--rrd", str(rrd)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert out.returncode == 0, out.stderr
+    rows = _rows(rrd)
+    assert rows["/camera/image"] == 1
+    assert rows["/camera/windows/level_1"] == 1
+
+
+def test_the_service_records_every_plan_and_error(tmp_path: Path) -> None:
+    from quadgrasp_client import GraspClient, UnknownCamera
+
+    from tests.conftest import start_service_in
+
+    rrd = tmp_path / "session.rrd"
+    svc = start_service_in(tmp_path, "--rrd", str(rrd))
+    try:
+        img = np.ascontiguousarray(demo_scene("u_shape").image)
+        with GraspClient(connect=[svc.endpoint], timeout_s=20) as client:
+            for _ in range(3):
+                assert client.plan("c", image=img).status == "ok"
+            with pytest.raises(UnknownCamera):
+                client.plan("nocam")
+            recording = client.health()["recording"]
+    finally:
+        assert svc.stop() == 0, svc.log()
+    assert recording["dropped"] == 0
+    rows = _rows(rrd)
+    assert rows["/camera/image"] == 3
+    assert rows["/log"] == 4  # three plans and one error
