@@ -29,7 +29,7 @@ def _planner_settings(req: PlanRequest) -> tuple[Gripper, PlannerConfig]:
         raise RequestError("bad_request", str(exc)) from exc
 
 
-def _select_part(reply: dict[str, Any], index: int) -> None:
+def select_part(reply: dict[str, Any], index: int) -> None:
     """Keep only the part with this index (in place)."""
     parts = [p for p in reply["parts"] if p["index"] == index]
     if not parts:
@@ -113,7 +113,7 @@ def handle_plan(
     t2 = time.perf_counter()
     reply = result.to_dict()
     if req.part is not None:
-        _select_part(reply, req.part)
+        select_part(reply, req.part)
     reply.update(
         v=PROTOCOL_VERSION,
         request_id=req.request_id,

@@ -7,6 +7,8 @@ from pathlib import Path
 from service.config import ServiceConfig
 from service.sinks.base import SinkHub, Writer
 
+MCAP_CHUNK_BYTES = 256 * 1024
+
 
 def open_sinks(config: ServiceConfig) -> SinkHub | None:
     """A hub over the configured writers (Rerun file and/or viewer, MCAP); None if none."""
@@ -22,7 +24,8 @@ def open_sinks(config: ServiceConfig) -> SinkHub | None:
     if config.mcap is not None:
         from service.sinks.mcap_writer import McapWriter
 
-        writers.append(McapWriter(Path(config.mcap)))
+        # Small chunks: a crash loses at most the plan or two in the last, unfinished chunk.
+        writers.append(McapWriter(Path(config.mcap), chunk_size=MCAP_CHUNK_BYTES))
     if not writers:
         return None
     return SinkHub(writers, queue_depth=config.record_queue_depth)

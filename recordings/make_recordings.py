@@ -1,0 +1,100 @@
+"""Make the sample sessions in recordings/ with the project's own tools, and their summaries.
+
+    .venv/bin/python recordings/make_recordings.py
+
+Each session runs the real service with ``--mcap``, publishes demo frames with
+CameraPublisher and queries them with GraspClient; ``grasp-replay FILE --summary`` then writes
+``FILE.summary.json`` (the golden summary the tests compare with).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from quadgrasp_client import CameraPublisher, GraspClient, ServiceError
+
+from planner_core.scenes import demo_scene, make_part, render_scene
+from service.demo import demo_tray
+from service.process import start_service
+from service.replay import summary
+
+HERE = Path(__file__).resolve().parent
+
+
+def _wait_frames(client: GraspClient, count: int) -> None:
+    """Until the service has received ``count`` frames (without querying, which would record
+    refused requests)."""
+    deadline = time.monotonic() + 20
+    while client.health()["frames_received"] < count:
+        if time.monotonic() > deadline:
+            sys.exit("the service did not receive the frames")
+        time.sleep(0.01)
+
+
+def _plan(client: GraspClient, camera: str, frame_id: int, **kw: object) -> None:
+    """Plan one frame; a refused request is part of the session too."""
+    try:
+        client.plan(camera, frame_id=frame_id, **kw)  # type: ignore[arg-type]
+    except ServiceError as exc:
+        print(f"  recorded a refused request: {exc.code}")
+
+
+def tray_session(client: GraspClient, endpoint: str) -> None:
+    """The demo tray under three noise seeds, one part alone, and a refused request."""
+    with CameraPublisher("cam0", connect=[endpoint]) as cam:
+        for seed in range(3):
+            info = cam.publish(np.ascontiguousarray(demo_tray(seed=seed).image))
+            _wait_frames(client, seed + 1)
+            _plan(client, "cam0", info.frame_id)
+        _plan(client, "cam0", info.frame_id, part=2, gripper={"max_opening_px": 180})
+        _plan(client, "cam0", 999)  # frame_not_found: recorded as an error
+
+
+def shapes_session(client: GraspClient, endpoint: str) -> None:
+    """One part of each of five classes, bright and dark, on two cameras."""
+    with (
+        CameraPublisher("top", connect=[endpoint]) as top,
+        CameraPublisher("side", connect=[endpoint]) as side,
+    ):
+        for i, name in enumerate(("circle", "l_shape", "brace", "washer", "merged_ellipses")):
+            cam, camera = (top, "top") if i % 2 == 0 else (side, "side")
+            if name == "brace":
+                img = render_scene(
+                    [make_part("brace", center_xy=(320, 240), size_px=330, angle_rad=math.pi / 5)],
+                    noise_sigma=2.0,
+                ).image
+            else:
+                img = demo_scene(name, bright=i % 2 == 0, angle_rad=0.4 * i, scale=0.7).image
+            info = cam.publish(np.ascontiguousarray(img))
+            _wait_frames(client, i + 1)
+            _plan(client, camera, info.frame_id)
+
+
+def make(name: str, session: object) -> Path:
+    """Record one session with the real service."""
+    out = HERE / f"{name}.mcap"
+    with tempfile.TemporaryDirectory() as tmp:
+        svc = start_service(
+            "--mcap", str(out), service_id=f"rec-{name}", log_path=Path(tmp) / "service.log"
+        )
+        try:
+            with GraspClient(connect=[svc.endpoint], timeout_s=20) as client:
+                session(client, svc.endpoint)  # type: ignore[operator]
+        finally:
+            code = svc.stop()
+    if code != 0:
+        sys.exit(f"service exited with {code}")
+    (HERE / f"{name}.summary.json").write_text(json.dumps(summary(out), indent=2) + "\n")
+    print(f"{out}: {out.stat().st_size / 1e6:.2f} MB")
+    return out
+
+
+if __name__ == "__main__":
+    make("tray", tray_session)
+    make("shapes", shapes_session)

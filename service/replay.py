@@ -1,0 +1,337 @@
+"""``grasp-replay FILE.mcap``: verify, convert or re-send a recorded session.
+
+    grasp-replay FILE.mcap --verify             plan every recorded frame and request again;
+                                                exit 1 on any difference from the recorded reply
+    grasp-replay FILE.mcap --rrd OUT.rrd        the session as a Rerun recording
+    grasp-replay FILE.mcap --republish [--connect ENDPOINT] [--speed 1.0]
+                                                publish the frames and re-send the queries to a
+                                                live service, at the recorded pace
+    grasp-replay FILE.mcap --summary            the session's golden summary (JSON)
+
+Files cut short by a crash are read up to their last complete chunk.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from mcap.exceptions import McapError
+from mcap.records import Channel, Message
+from mcap.stream_reader import StreamReader
+from numpy.typing import NDArray
+
+from planner_core import Gripper, PlannerConfig, PlannerError, plan_grasp
+from planner_core.result import strip_timing
+from service.handler import select_part
+from service.sinks.base import PlanContext, PlanRecorder
+from service.sinks.mcap_writer import TOPIC_LOG, TOPIC_REPLY, TOPIC_REQUEST
+
+_log = logging.getLogger("service.replay")
+# What a replayed reply must reproduce (the rest is context: ids, times, service).
+COMPARED_KEYS = ("status", "grasp", "parts", "levels")
+
+
+@dataclass
+class RecordedPlan:
+    """One recorded request with its frame and what was answered."""
+
+    request: dict[str, Any]
+    log_time_ns: int
+    image: NDArray[np.uint8] | None = None
+    reply: dict[str, Any] | None = None
+    error: str | None = None
+
+
+def _image(msg: RawImage) -> NDArray[np.uint8]:
+    """A RawImage's pixels (mono8, bgr8 or bgra8)."""
+    channels = {"mono8": 1, "bgr8": 3, "bgra8": 4}[msg.encoding]
+    a = np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.step)[:, : msg.width * channels]
+    return np.ascontiguousarray(a.reshape(msg.height, msg.width, channels) if channels > 1 else a)
+
+
+def read_plans(path: Path) -> Iterator[RecordedPlan]:
+    """The recorded plans of an MCAP file, in order (a cut file: up to its last chunk)."""
+    channels: dict[int, Channel] = {}
+    current: RecordedPlan | None = None
+    with path.open("rb") as f:
+        try:
+            for record in StreamReader(f, skip_magic=False).records:
+                if isinstance(record, Channel):
+                    channels[record.id] = record
+                    continue
+                if not isinstance(record, Message):
+                    continue
+                topic = channels[record.channel_id].topic
+                if topic == TOPIC_REQUEST:
+                    if current is not None:
+                        yield current
+                    current = RecordedPlan(json.loads(record.data), record.log_time)
+                elif current is None:
+                    continue
+                elif topic.endswith("/image"):
+                    msg = RawImage()
+                    msg.ParseFromString(record.data)
+                    current.image = _image(msg)
+                elif topic == TOPIC_REPLY:
+                    current.reply = json.loads(record.data)
+                elif topic == TOPIC_LOG:
+                    log = Log()
+                    log.ParseFromString(record.data)
+                    current.error = log.message
+        except (McapError, EOFError) as exc:
+            # A crash leaves a partial last chunk: what came before it is still good.
+            _log.warning("%s ends early (%s); read up to its last complete chunk", path, exc)
+    if current is not None:
+        yield current
+
+
+def replan(plan: RecordedPlan) -> dict[str, Any]:
+    """Plan the recorded frame and request again; the reply's planner part."""
+    assert plan.image is not None
+    req = plan.request
+    result = plan_grasp(
+        plan.image,
+        gripper=Gripper.from_dict(req["gripper"]),
+        config=PlannerConfig.from_dict(req["config"]),
+    ).to_dict()
+    if req.get("part") is not None:
+        select_part(result, req["part"])
+    return result
+
+
+def differences(recorded: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    """Readable differences between two replies' planner parts, timing aside."""
+    out = []
+    for key in COMPARED_KEYS:
+        a, b = strip_timing(recorded.get(key)), strip_timing(new.get(key))
+        if a != b:
+            out.append(
+                f"  {key}: recorded {json.dumps(a)[:300]}\n  {' ' * len(key)}  replayed "
+                f"{json.dumps(b)[:300]}"
+            )
+    return out
+
+
+def _progress(i: int, label: str) -> None:
+    """A progress line on stderr (only on a terminal)."""
+    if sys.stderr.isatty():
+        print(f"\r{label} {i}", end="", file=sys.stderr, flush=True)
+
+
+def verify(path: Path) -> int:
+    """Re-plan every recorded request; 0 when all match, 1 otherwise."""
+    checked = skipped = failed = 0
+    for i, plan in enumerate(read_plans(path), start=1):
+        _progress(i, "verifying")
+        if plan.image is None or plan.reply is None:
+            skipped += 1  # a refused request: nothing was planned
+            continue
+        rid = plan.request.get("request_id")
+        try:
+            new = replan(plan)
+        except PlannerError as exc:
+            failed += 1
+            print(f"request {rid} (#{i}): the planner now refuses it: {exc}")
+            continue
+        diff = differences(plan.reply, new)
+        checked += 1
+        if diff:
+            failed += 1
+            print(
+                f"request {rid} (#{i}, camera {plan.request.get('camera')}, frame "
+                f"{plan.request.get('frame_id')}) differs:\n" + "\n".join(diff)
+            )
+    if sys.stderr.isatty():
+        print(file=sys.stderr)
+    print(
+        f"{path}: {checked} plans verified, {failed} differ, {skipped} without a plan "
+        "(refused requests)"
+    )
+    return 1 if failed else 0
+
+
+def summary(path: Path) -> dict[str, Any]:
+    """The session's golden summary: what was asked and answered, timing and ids aside."""
+    plans = []
+    for plan in read_plans(path):
+        req = plan.request
+        plans.append(
+            {
+                "camera": req.get("camera"),
+                "frame_id": req.get("frame_id"),
+                "part": req.get("part"),
+                "image_shape": None if plan.image is None else list(plan.image.shape),
+                "error": plan.error,
+                "reply": None
+                if plan.reply is None
+                else strip_timing({k: plan.reply.get(k) for k in COMPARED_KEYS}),
+            }
+        )
+    return {
+        "file": path.name,
+        "plans": len(plans),
+        "planned": sum(p["reply"] is not None for p in plans),
+        "errors": sum(p["error"] is not None for p in plans),
+        "requests": plans,
+    }
+
+
+def to_rrd(path: Path, out: Path) -> int:
+    """The session as a Rerun recording (each plan traced again: replans are identical)."""
+    from service.sinks.rerun_writer import RerunWriter  # rerun is heavy: import on demand
+
+    writer = RerunWriter(out)
+    n = 0
+    try:
+        for i, plan in enumerate(read_plans(path)):
+            _progress(i + 1, "converting")
+            req = plan.request
+            ctx = PlanContext(
+                camera=req.get("camera", "camera"),
+                frame_id=int(req.get("frame_id", 0)),
+                stamp_ns=int(req.get("stamp_ns", 0)),
+                image=plan.image,
+                gripper=Gripper.from_dict(req["gripper"]),
+                request_id=req.get("request_id"),
+                service_id=req.get("service_id"),
+                sequence=i,
+                config=PlannerConfig.from_dict(req["config"]),
+                part=req.get("part"),
+            )
+            rec = PlanRecorder(ctx)
+            if plan.image is not None:
+                try:
+                    plan_grasp(plan.image, gripper=ctx.gripper, config=ctx.config, trace=rec)
+                except PlannerError as exc:
+                    rec.bundle.error = ("planner_error", str(exc))
+            if plan.error is not None:
+                rec.bundle.error = ("recorded", plan.error)
+            rec.bundle.reply = plan.reply
+            writer.write(rec.bundle)
+            n += 1
+    finally:
+        writer.close()
+    print(f"{out}: {n} plans from {path}")
+    return 0
+
+
+def republish(
+    path: Path, *, connect: Sequence[str], cell: str, speed: float, timeout_s: float
+) -> int:
+    """Publish each recorded frame and re-send its query to a live service, at the recorded
+    pace (``speed`` x); 0 when every query was answered."""
+    from quadgrasp_client import CameraPublisher, GraspClient, QuadgraspError
+
+    publishers: dict[str, CameraPublisher] = {}
+    answered = failed = 0
+    with GraspClient(cell, connect=connect, timeout_s=timeout_s) as client:
+        client.wait_for_service()
+        start_wall = time.monotonic()
+        start_log: int | None = None
+        try:
+            for plan in read_plans(path):
+                req = plan.request
+                start_log = plan.log_time_ns if start_log is None else start_log
+                due = start_wall + (plan.log_time_ns - start_log) * 1e-9 / speed
+                time.sleep(max(0.0, due - time.monotonic()))
+                if plan.image is None:
+                    continue
+                camera = str(req["camera"])
+                if camera not in publishers:
+                    publishers[camera] = CameraPublisher(camera, cell=cell, connect=connect)
+                publishers[camera].publish(
+                    plan.image, frame_id=int(req["frame_id"]), stamp_ns=int(req["stamp_ns"])
+                )
+                try:
+                    # Plan on the published frame by id (the service may see it a moment later).
+                    reply = None
+                    for _ in range(100):
+                        try:
+                            reply = client.plan(
+                                camera,
+                                frame_id=int(req["frame_id"]),
+                                part=req.get("part"),
+                                gripper=req["gripper"],
+                                config=req["config"],
+                            )
+                            break
+                        except QuadgraspError as exc:
+                            if getattr(exc, "code", None) not in (
+                                "unknown_camera",
+                                "frame_not_found",
+                            ):
+                                raise
+                            time.sleep(0.01)
+                    if reply is None:
+                        raise TimeoutError("the service never received the frame")
+                    answered += 1
+                    print(f"frame {req['frame_id']} of {camera}: {reply.status}")
+                except (QuadgraspError, TimeoutError) as exc:
+                    failed += 1
+                    print(f"frame {req['frame_id']} of {camera}: {exc}")
+        finally:
+            for pub in publishers.values():
+                pub.close()
+    print(f"{path}: {answered} queries answered, {failed} failed")
+    return 1 if failed else 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; the exit code."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s %(message)s")
+    p = argparse.ArgumentParser(
+        prog="grasp-replay",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("file", type=Path, help="a recorded MCAP session")
+    mode = p.add_mutually_exclusive_group(required=True)
+    mode.add_argument("--verify", action="store_true")
+    mode.add_argument("--rrd", type=Path, metavar="OUT.rrd")
+    mode.add_argument("--republish", action="store_true")
+    mode.add_argument("--summary", action="store_true")
+    p.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="with --republish (default tcp/127.0.0.1:7447)",
+    )
+    p.add_argument("--cell", default="cell0")
+    p.add_argument("--speed", type=float, default=1.0, help="with --republish: pace factor")
+    p.add_argument("--timeout", type=float, default=10.0)
+    args = p.parse_args(argv)
+    if not args.file.is_file():
+        print(f"grasp-replay: no such file {args.file}", file=sys.stderr)
+        return 2
+    if args.verify:
+        return verify(args.file)
+    if args.rrd:
+        return to_rrd(args.file, args.rrd)
+    if args.summary:
+        print(json.dumps(summary(args.file), indent=2))
+        return 0
+    if not args.speed > 0:
+        print("grasp-replay: --speed must be > 0", file=sys.stderr)
+        return 2
+    return republish(
+        args.file,
+        connect=args.connect or ["tcp/127.0.0.1:7447"],
+        cell=args.cell,
+        speed=args.speed,
+        timeout_s=args.timeout,
+    )
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,121 @@
+"""grasp-replay on the sample sessions in recordings/: verify, summary, conversion, re-sending."""
+
+from __future__ import annotations
+
+import collections
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner_core import Gripper, plan_grasp
+from planner_core.scenes import demo_scene
+from service.replay import read_plans, summary, verify
+from service.sinks.base import PlanContext, PlanRecorder
+from service.sinks.mcap_writer import McapWriter
+from tests.conftest import ServiceProcess
+
+RECORDINGS = Path(__file__).resolve().parents[2] / "recordings"
+SESSIONS = sorted(RECORDINGS.glob("*.mcap"))
+
+
+def test_there_are_sample_sessions() -> None:
+    assert len(SESSIONS) >= 2
+    assert sum(p.stat().st_size for p in SESSIONS) < 8_000_000
+
+
+@pytest.mark.parametrize("session", SESSIONS, ids=lambda p: p.stem)
+def test_sessions_verify_and_match_their_golden_summary(session: Path) -> None:
+    golden = json.loads(session.with_suffix(".summary.json").read_text())
+    assert summary(session) == golden
+    out = subprocess.run(
+        [sys.executable, "-m", "service.replay", str(session), "--verify"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert f"{golden['planned']} plans verified, 0 differ" in out.stdout
+
+
+def test_a_changed_reply_is_reported_with_a_diff(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    img = np.ascontiguousarray(demo_scene("ellipse").image)
+    path = tmp_path / "tampered.mcap"
+    writer = McapWriter(path)
+    for i, cost_shift in enumerate((0.0, 0.01)):
+        rec = PlanRecorder(PlanContext("cam0", i, 0, img, Gripper(), request_id=f"r{i}"))
+        result = plan_grasp(img, trace=rec)
+        reply = result.to_dict()
+        reply["grasp"]["cost"] += cost_shift
+        rec.bundle.reply = reply
+        writer.write(rec.bundle)
+    writer.close()
+    assert verify(path) == 1
+    out = capsys.readouterr().out
+    assert "request r1" in out
+    assert "request r0" not in out
+    assert "grasp: recorded" in out
+    assert "1 differ" in out
+
+
+def test_a_session_cut_short_is_read_to_its_last_chunk(tmp_path: Path) -> None:
+    session = RECORDINGS / "tray.mcap"
+    cut = tmp_path / "cut.mcap"
+    data = session.read_bytes()
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    whole = list(read_plans(session))
+    part = list(read_plans(cut))
+    assert 0 < len(part) < len(whole)
+    assert [p.request for p in part[:-1]] == [p.request for p in whole[: len(part) - 1]]
+    assert verify(cut) == 0
+
+
+def test_conversion_to_rerun(tmp_path: Path) -> None:
+    rerun_chunk = pytest.importorskip("rerun.chunk")
+    session = RECORDINGS / "shapes.mcap"
+    out = tmp_path / "shapes.rrd"
+    proc = subprocess.run(
+        [sys.executable, "-m", "service.replay", str(session), "--rrd", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    rows: collections.Counter[str] = collections.Counter()
+    for chunk in rerun_chunk.RrdReader(out).store().stream():
+        rows[str(chunk.entity_path)] += chunk.num_rows
+    golden = json.loads(session.with_suffix(".summary.json").read_text())
+    assert rows["/camera/image"] == sum(r["image_shape"] is not None for r in golden["requests"])
+
+
+def test_republish_to_a_live_service(service: ServiceProcess, tmp_path: Path) -> None:
+    session = tmp_path / "shapes.mcap"
+    shutil.copy(RECORDINGS / "shapes.mcap", session)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "service.replay",
+            str(session),
+            "--republish",
+            "--connect",
+            service.endpoint,
+            "--speed",
+            "50",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    golden = json.loads((RECORDINGS / "shapes.summary.json").read_text())
+    assert f"{golden['planned']} queries answered, 0 failed" in out.stdout
