@@ -3,7 +3,7 @@
 Each condition answers the same plan request (a 640x480 mono8 frame of the demo tray, stored as
 the service stores camera frames) through the service's own handler, ``handle_plan``, with the
 condition's sinks attached: decode, plan (traced when recording), build the reply, queue the
-bundle. The sinks write on their own thread meanwhile, as in the service. Prints p50/p99 per
+bundle. The sinks write in the recorder process meanwhile, as in the service. Prints p50/p99 per
 condition, the ratio to no recording measured in the same run, and the file size per plan;
 writes ``bench/results/logging.json``. Target: p50 with both sinks at most 1.3x no sinks.
 
@@ -36,9 +36,8 @@ from service.config import ServiceConfig
 from service.demo import demo_tray
 from service.frames import FrameStore, StoredFrame
 from service.handler import handle_plan
-from service.sinks.base import SinkHub, Writer
-from service.sinks.mcap_writer import McapWriter
-from service.sinks.rerun_writer import RerunWriter
+from service.sinks.open import writer_specs
+from service.sinks.process import ProcessSinkHub, WriterSpec
 
 TARGET_RATIO = 1.3
 
@@ -50,7 +49,7 @@ def _percentile(values: list[float], q: float) -> float:
 
 def run(
     name: str,
-    make_writers: Callable[[Path], list[Writer]],
+    make_specs: Callable[[Path], list[WriterSpec]],
     out: Path,
     n: int,
     store: FrameStore,
@@ -58,8 +57,9 @@ def run(
     payload: bytes,
 ) -> dict[str, object]:
     """Answer ``n`` requests with the condition's sinks; latency and file sizes."""
-    writers = make_writers(out)
-    hub = SinkHub(writers, queue_depth=1024) if writers else None
+    specs = make_specs(out)
+    # As in the service: the writers run in a recorder process behind a bounded queue.
+    hub = ProcessSinkHub(specs, queue_depth=1024) if specs else None
     for _ in range(10):  # warm-up
         handle_plan(payload, None, store=store, config=config, sinks=hub)
     times: list[float] = []
@@ -103,11 +103,21 @@ def main() -> int:
     store.put("cam0", StoredFrame(image.tobytes(), info))
     config = ServiceConfig(service_id="bench")
     payload = PlanRequest(camera="cam0", request_id="bench").to_json()
-    conditions: list[tuple[str, Callable[[Path], list[Writer]]]] = [
-        ("none", lambda d: []),
-        ("rerun", lambda d: [RerunWriter(d / "bench.rrd")]),
-        ("mcap", lambda d: [McapWriter(d / "bench.mcap")]),
-        ("both", lambda d: [RerunWriter(d / "bench.rrd"), McapWriter(d / "bench.mcap")]),
+
+    def specs(d: Path, rrd: bool, mcap: bool) -> list[WriterSpec]:
+        return writer_specs(
+            ServiceConfig(
+                service_id="bench",
+                rrd=str(d / "bench.rrd") if rrd else None,
+                mcap=str(d / "bench.mcap") if mcap else None,
+            )
+        )
+
+    conditions: list[tuple[str, Callable[[Path], list[WriterSpec]]]] = [
+        ("none", lambda d: specs(d, False, False)),
+        ("rerun", lambda d: specs(d, True, False)),
+        ("mcap", lambda d: specs(d, False, True)),
+        ("both", lambda d: specs(d, True, True)),
     ]
     results = []
     with tempfile.TemporaryDirectory() as tmp:

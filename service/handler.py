@@ -18,7 +18,7 @@ from service.config import ServiceConfig
 from service.decode import decode_frame
 from service.errors import RequestError
 from service.frames import FrameStore, StoredFrame
-from service.sinks.base import PlanContext, PlanRecorder, SinkHub
+from service.sinks.base import BundleSink, PlanContext, PlanRecorder
 
 
 def _planner_settings(req: PlanRequest) -> tuple[Gripper, PlannerConfig]:
@@ -48,7 +48,7 @@ def handle_plan(
     *,
     store: FrameStore,
     config: ServiceConfig,
-    sinks: SinkHub | None = None,
+    sinks: BundleSink | None = None,
     sequence: int = 0,
 ) -> tuple[bytes, dict[str, Any]]:
     """Answer one plan query.

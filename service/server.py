@@ -28,7 +28,7 @@ from service.config import ServiceConfig
 from service.errors import RequestError
 from service.frames import FrameStore, StoredFrame
 from service.handler import handle_plan
-from service.sinks.base import PlanBundle, PlanContext, SinkHub
+from service.sinks.base import BundleSink, PlanBundle, PlanContext
 from service.sinks.open import open_sinks
 
 _log = logging.getLogger("service.server")
@@ -112,7 +112,7 @@ class GraspService:
         self._started = 0.0
         self._session: zenoh.Session | None = None
         self._declared: list[Any] = []
-        self.sinks: SinkHub | None = None
+        self.sinks: BundleSink | None = None
         self._sequence = itertools.count()
 
     # -- lifecycle -------------------------------------------------------------------------

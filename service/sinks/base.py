@@ -94,6 +94,41 @@ class PlanRecorder(TraceRecorder):
         self.bundle.result = result
 
 
+class BundleSink(Protocol):
+    """Where the service hands finished plans: a :class:`SinkHub` (writers on a thread) or a
+    :class:`~service.sinks.process.ProcessSinkHub` (writers in a child process)."""
+
+    def submit(self, bundle: PlanBundle) -> bool:
+        """Queue a bundle; False (and counted) when the queue is full."""
+
+    def stats(self) -> dict[str, int]:
+        """Written, dropped and failed writes, and the queue length."""
+
+    def close(self, timeout_s: float = 30.0) -> None:
+        """Write what is queued and close the writers."""
+
+
+def write_all(writers: list[Writer], bundle: PlanBundle) -> int:
+    """Give a bundle to every writer; the number that failed (each logged, never raised)."""
+    failed = 0
+    for writer in writers:
+        try:
+            writer.write(bundle)
+        except Exception:
+            failed += 1
+            _log.warning("sink %s failed; planning goes on", type(writer).__name__, exc_info=True)
+    return failed
+
+
+def close_all(writers: list[Writer]) -> None:
+    """Close every writer (a failure is logged)."""
+    for writer in writers:
+        try:
+            writer.close()
+        except Exception:
+            _log.warning("closing sink %s failed", type(writer).__name__, exc_info=True)
+
+
 class SinkHub:
     """Fans plan bundles out to writers on one background thread, behind a bounded queue.
 
@@ -137,24 +172,13 @@ class SinkHub:
     def _run(self) -> None:
         """Write bundles until closed."""
         while (bundle := self._queue.get()) is not None:
-            for writer in self.writers:
-                try:
-                    writer.write(bundle)
-                except Exception:
-                    with self._lock:
-                        self.failures += 1
-                    _log.warning(
-                        "sink %s failed; planning goes on", type(writer).__name__, exc_info=True
-                    )
+            failed = write_all(self.writers, bundle)
             with self._lock:
+                self.failures += failed
                 self.written += 1
 
     def close(self, timeout_s: float = 30.0) -> None:
         """Write what is queued, then close every writer."""
         self._queue.put(None)
         self._thread.join(timeout=timeout_s)
-        for writer in self.writers:
-            try:
-                writer.close()
-            except Exception:
-                _log.warning("closing sink %s failed", type(writer).__name__, exc_info=True)
+        close_all(self.writers)

@@ -294,8 +294,25 @@ def _clean(obj: Any) -> Any:
     return obj
 
 
+def _numpy_value(obj: Any) -> Any:
+    """json.dumps' fallback for numpy values (arrays through _clean: NaN becomes None)."""
+    if isinstance(obj, np.ndarray | np.generic):
+        return _clean(obj)
+    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
+
+
 def _json(obj: Any) -> bytes:
-    return json.dumps(_clean(obj), separators=(",", ":"), allow_nan=False).encode()
+    """Compact JSON; NaN and infinities as null.
+
+    Trace messages arrive already cleaned (their arrays went through _floats), so the
+    recursive clean runs only when a non-finite float is still in there (a rare reply).
+    """
+    try:
+        return json.dumps(
+            obj, separators=(",", ":"), allow_nan=False, default=_numpy_value
+        ).encode()
+    except ValueError:
+        return json.dumps(_clean(obj), separators=(",", ":"), allow_nan=False).encode()
 
 
 def _raw_image(image: NDArray[np.uint8], frame: str, stamp_ns: int) -> RawImage:

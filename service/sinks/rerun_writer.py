@@ -100,41 +100,51 @@ class RerunWriter:
     connect_url : str, optional
         A viewer's gRPC URL (e.g. ``rerun+http://127.0.0.1:9876/proxy``) to stream to.
     max_bytes : int
-        Rotate the file once it is larger than this (checked after each plan).
+        Rotate the file once about this much was logged to it (checked after each plan).
     """
 
     def __init__(
         self,
-        path: Path | None = None,
+        path: str | Path | None = None,
         *,
         connect_url: str | None = None,
         max_bytes: int = 512 * 1024 * 1024,
     ) -> None:
         if path is None and connect_url is None:
             raise ValueError("RerunWriter needs a path or a connect_url")
-        self.path = path
+        self.path = None if path is None else Path(path)
         self.max_bytes = max_bytes
         self.files: list[Path] = []
+        self._bytes_in_file = 0
         self._rec = rr.RecordingStream(APPLICATION_ID)
         if connect_url is not None:
             self._rec.connect_grpc(connect_url, default_blueprint=blueprint())
-        if path is not None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            self._open(path)
+        if self.path is not None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._open(self.path)
 
     def _open(self, path: Path) -> None:
         """Start writing to ``path``, with the blueprint and the static data."""
         self._rec.save(path, default_blueprint=blueprint())
         self._rec.log("camera", _annotations(), static=True)
         self.files.append(path)
+        self._bytes_in_file = 0
 
-    def _rotate_if_large(self) -> None:
-        """Continue in the next file once the current one exceeds ``max_bytes``."""
+    def _rotate_if_large(self, bundle: PlanBundle) -> None:
+        """Continue in the next file once the current one holds about ``max_bytes``.
+
+        The size is estimated from what was logged (images are stored raw and dominate it):
+        asking the file itself would need a flush, which costs milliseconds per plan.
+        """
         if self.path is None or not self.files:
             return
-        self._rec.flush()
-        current = self.files[-1]
-        if current.exists() and current.stat().st_size > self.max_bytes:
+        image = bundle.context.image
+        # The frame and the boundary image (one byte a pixel), as logged.
+        self._bytes_in_file += (
+            0 if image is None else image.nbytes + image.shape[0] * image.shape[1]
+        )
+        self._bytes_in_file += sum(40 * len(b) for b in bundle.candidates) + 4096
+        if self._bytes_in_file > self.max_bytes:
             nxt = self.path.with_name(f"{self.path.stem}-{len(self.files):04d}{self.path.suffix}")
             _log.info("rotating rerun recording to %s", nxt)
             self._open(nxt)
@@ -174,7 +184,7 @@ class RerunWriter:
             rec.log("camera/boundary", rr.Image(boundary))
         self._log_levels(bundle)
         self._log_choice(bundle)
-        self._rotate_if_large()
+        self._rotate_if_large(bundle)
 
     def _log_levels(self, bundle: PlanBundle) -> None:
         """Windows, candidates and timings of every level (on the ``level`` timeline)."""

@@ -172,3 +172,45 @@ def test_the_service_records_every_plan_and_error(tmp_path: Path) -> None:
     rows = _rows(rrd)
     assert rows["/camera/image"] == 3
     assert rows["/log"] == 4  # three plans and one error
+
+
+# Polling the .rrd while the recorder is still finishing it can meet it without its footer.
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")
+def test_recordings_survive_a_killed_service(tmp_path: Path) -> None:
+    """kill -9 the service: the recorder process notices, finishes both files and exits; the
+    MCAP is readable by mcap's own reader and the .rrd by rerun's."""
+    import os
+    import signal
+
+    from quadgrasp_client import GraspClient
+
+    from service.replay import read_plans
+    from tests.conftest import start_service_in
+
+    rrd, mcap = tmp_path / "k.rrd", tmp_path / "k.mcap"
+    svc = start_service_in(tmp_path, "--rrd", str(rrd), "--mcap", str(mcap))
+    img = np.ascontiguousarray(demo_scene("square").image)
+    with GraspClient(connect=[svc.endpoint], timeout_s=20) as client:
+        for _ in range(3):
+            client.plan("c", image=img)
+        while client.health()["recording"]["written"] < 3:
+            time.sleep(0.05)
+    os.kill(svc.proc.pid, signal.SIGKILL)
+    svc.proc.wait(timeout=10)
+    # The recorder exits within about a second of its parent; then both files are complete.
+    for _ in range(100):
+        try:
+            plans = list(read_plans(mcap))
+            rows = _rows(rrd)
+            if len(plans) == 3 and rows["/camera/image"] == 3:
+                break
+        except Exception:  # still being finished
+            pass
+        time.sleep(0.1)
+    assert len(plans) == 3
+    assert rows["/camera/image"] == 3
+    from mcap.reader import make_reader
+
+    with mcap.open("rb") as f:  # the seeking reader too: the file was closed properly
+        summary = make_reader(f).get_summary()
+    assert summary is not None
