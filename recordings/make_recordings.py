@@ -46,7 +46,8 @@ def _plan(client: GraspClient, camera: str, frame_id: int, **kw: object) -> None
 
 
 def tray_session(client: GraspClient, endpoint: str) -> None:
-    """The demo tray under three noise seeds, one part alone, and a refused request."""
+    """The demo tray under three noise seeds, one part alone, a refused request, and a query
+    carrying its own PNG."""
     with CameraPublisher("cam0", connect=[endpoint]) as cam:
         for seed in range(3):
             info = cam.publish(np.ascontiguousarray(demo_tray(seed=seed).image))
@@ -54,6 +55,8 @@ def tray_session(client: GraspClient, endpoint: str) -> None:
             _plan(client, "cam0", info.frame_id)
         _plan(client, "cam0", info.frame_id, part=2, gripper={"max_opening_px": 180})
         _plan(client, "cam0", 999)  # frame_not_found: recorded as an error
+    # A query carrying its own PNG: recorded as a foxglove.CompressedImage of those bytes.
+    client.plan("bench", image=HERE.parent / "service" / "data" / "demo_tray.png")
 
 
 def shapes_session(client: GraspClient, endpoint: str) -> None:

@@ -100,6 +100,9 @@ def handle_plan(
                 sequence=sequence,
                 config=planner_config,
                 part=req.part,
+                compressed=(frame.info.encoding, frame.data)
+                if frame.info.encoding in ("png", "jpeg")
+                else None,
             )
         )
     t1 = time.perf_counter()

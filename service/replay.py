@@ -24,15 +24,18 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from mcap.exceptions import McapError
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 from numpy.typing import NDArray
+from quadgrasp_client.protocol import FrameInfo
 
 from planner_core import Gripper, PlannerConfig, PlannerError, plan_grasp
 from planner_core.result import strip_timing
+from service.decode import decode_frame
 from service.handler import select_part
 from service.sinks.base import PlanContext, PlanRecorder
 from service.sinks.mcap_writer import TOPIC_LOG, TOPIC_REPLY, TOPIC_REQUEST
@@ -60,6 +63,14 @@ def _image(msg: RawImage) -> NDArray[np.uint8]:
     return np.ascontiguousarray(a.reshape(msg.height, msg.width, channels) if channels > 1 else a)
 
 
+def _decode_compressed(msg: CompressedImage) -> NDArray[np.uint8]:
+    """A CompressedImage's pixels, decoded exactly as the service decodes frames."""
+    info = FrameInfo(
+        encoding="jpeg" if msg.format in ("jpeg", "jpg") else "png", frame_id=0, stamp_ns=0
+    )
+    return decode_frame(msg.data, info, max_bytes=1 << 40, max_pixels=1 << 40)
+
+
 def read_plans(path: Path) -> Iterator[RecordedPlan]:
     """The recorded plans of an MCAP file, in order (a cut file: up to its last chunk)."""
     channels: dict[int, Channel] = {}
@@ -83,6 +94,10 @@ def read_plans(path: Path) -> Iterator[RecordedPlan]:
                     msg = RawImage()
                     msg.ParseFromString(record.data)
                     current.image = _image(msg)
+                elif topic.endswith("/image/compressed"):
+                    compressed = CompressedImage()
+                    compressed.ParseFromString(record.data)
+                    current.image = _decode_compressed(compressed)
                 elif topic == TOPIC_REPLY:
                     current.reply = json.loads(record.data)
                 elif topic == TOPIC_LOG:

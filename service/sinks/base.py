@@ -47,6 +47,8 @@ class PlanContext:
     sequence: int = 0
     config: PlannerConfig = field(default_factory=PlannerConfig)
     part: int | None = None
+    # ("png" | "jpeg", bytes) when the frame arrived compressed: recorded as it came.
+    compressed: tuple[str, bytes] | None = None
 
 
 @dataclass

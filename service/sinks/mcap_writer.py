@@ -6,6 +6,8 @@ Topics (``{camera}`` is :attr:`PlanContext.camera`):
 topic                        schema (encoding)         content
 ============================ ========================= =======================================
 ``/{camera}/image``          foxglove.RawImage (pb)    the frame: mono8, bgr8 (or bgra8)
+``/{camera}/image/compressed`` foxglove.CompressedImage instead, when the frame arrived as
+                             (pb)                      PNG or JPEG: those very bytes
 ``/{camera}/plan/level``     foxglove.ImageAnnotations one message per quadtree level of each
                              (pb)                      part: the kept windows (LINE_LOOP), the
                                                        first contacts of its candidates (POINTS,
@@ -72,6 +74,7 @@ from typing import IO, Any, TypeVar
 
 import numpy as np
 from foxglove_schemas_protobuf.Color_pb2 import Color
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
 from foxglove_schemas_protobuf.KeyValuePair_pb2 import KeyValuePair
 from foxglove_schemas_protobuf.Log_pb2 import Log
@@ -101,7 +104,7 @@ from service.sinks.base import PlanBundle
 __all__ = ["JSON_SCHEMAS", "McapWriter", "rotated_path"]
 
 _log = logging.getLogger("service.sinks.mcap")
-_P = TypeVar("_P", RawImage, ImageAnnotations, Log)
+_P = TypeVar("_P", RawImage, CompressedImage, ImageAnnotations, Log)
 
 MIB = 1 << 20
 LIBRARY = "quadgrasp McapWriter"
@@ -254,7 +257,7 @@ _TEXT_BG = Color(r=0.0, g=0.0, b=0.0, a=0.6)
 # --- conversions --------------------------------------------------------------------------------
 
 
-_ProtoType = type[RawImage] | type[ImageAnnotations] | type[Log]
+_ProtoType = type[RawImage] | type[CompressedImage] | type[ImageAnnotations] | type[Log]
 
 
 def _stamped(msg: _P, ns: int) -> _P:
@@ -685,11 +688,20 @@ class McapWriter:
         # One wall-clock capture for the bundle; never older than the previous bundle's.
         self._next_ns = max(time.time_ns(), self._next_ns)
         cam = ctx.camera.strip("/") or "camera"
-        image = None if ctx.image is None else _raw_image(ctx.image, cam, ctx.stamp_ns)
+        image: RawImage | CompressedImage | None = None
+        image_topic = f"/{cam}/image"
+        if ctx.compressed is not None:
+            # The frame arrived as PNG/JPEG: keep those bytes (smaller, and exactly what the
+            # service decoded) as a CompressedImage, on Foxglove's usual topic for it.
+            fmt, data = ctx.compressed
+            image = _stamped(CompressedImage(frame_id=cam, data=data, format=fmt), ctx.stamp_ns)
+            image_topic = f"/{cam}/image/compressed"
+        elif ctx.image is not None:
+            image = _raw_image(ctx.image, cam, ctx.stamp_ns)
         try:
             self._put(f, TOPIC_REQUEST, _REQUEST, _json(self._request(bundle)))
             if image is not None:
-                self._put(f, f"/{cam}/image", RawImage, image.SerializeToString(), ctx.stamp_ns)
+                self._put(f, image_topic, type(image), image.SerializeToString(), ctx.stamp_ns)
             parts = {p.part_index: p for p in bundle.parts}
             batches = {(b.part_index, b.level): b for b in bundle.candidates}
             for lv in bundle.levels:
