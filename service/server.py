@@ -28,7 +28,7 @@ from service.config import ServiceConfig
 from service.errors import RequestError
 from service.frames import FrameStore, StoredFrame
 from service.handler import handle_plan
-from service.sinks.base import BundleSink, PlanBundle, PlanContext
+from service.sinks.base import BundleSink, PlanBundle, PlanContext, RecordingLogHandler
 from service.sinks.open import open_sinks
 
 _log = logging.getLogger("service.server")
@@ -122,6 +122,10 @@ class GraspService:
         cfg = self.config
         self._started = time.monotonic()
         self.sinks = open_sinks(cfg)
+        self._log_handler = None
+        if self.sinks is not None:
+            self._log_handler = RecordingLogHandler(self.sinks, cfg.service_id)
+            logging.getLogger("service").addHandler(self._log_handler)
         self._session = session = open_session(
             mode=cfg.zenoh.mode, connect=cfg.zenoh.connect, listen=cfg.zenoh.listen
         )
@@ -170,6 +174,8 @@ class GraspService:
         self._session.close()
         self._session = None
         if self.sinks is not None:
+            if self._log_handler is not None:
+                logging.getLogger("service").removeHandler(self._log_handler)
             self.sinks.close()
         _log.info(
             "stopped service_id=%s %s",

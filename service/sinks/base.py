@@ -53,7 +53,8 @@ class PlanContext:
 
 @dataclass
 class PlanBundle:
-    """Everything recorded about one plan (or one refused request)."""
+    """Everything recorded about one plan (or one refused request, or one service log line:
+    ``log_line`` = (level name, logger name, message), with nothing else set)."""
 
     context: PlanContext
     parts: list[PartEvent] = field(default_factory=list)
@@ -63,6 +64,7 @@ class PlanBundle:
     result: PlanResult | None = None
     reply: dict[str, Any] | None = None
     error: tuple[str, str] | None = None
+    log_line: tuple[str, str, str] | None = None
 
 
 class Writer(Protocol):
@@ -184,3 +186,29 @@ class SinkHub:
         self._queue.put(None)
         self._thread.join(timeout=timeout_s)
         close_all(self.writers)
+
+
+class RecordingLogHandler(logging.Handler):
+    """Sends the service's log records (WARNING and up by default) to the recordings."""
+
+    def __init__(self, sinks: BundleSink, service_id: str, level: int = logging.WARNING) -> None:
+        super().__init__(level)
+        self._sinks = sinks
+        self._service_id = service_id
+
+    def emit(self, record: logging.LogRecord) -> None:
+        """Queue the record as a log-line bundle (dropped, like plans, when the queue is full)."""
+        try:
+            context = PlanContext(
+                camera="-",
+                frame_id=0,
+                stamp_ns=int(record.created * 1e9),
+                image=None,
+                gripper=Gripper(),
+                service_id=self._service_id,
+            )
+            self._sinks.submit(
+                PlanBundle(context, log_line=(record.levelname, record.name, self.format(record)))
+            )
+        except Exception:
+            self.handleError(record)

@@ -23,6 +23,8 @@ topic                        schema (encoding)         content
 ``/quadgrasp/trace``         quadgrasp.TraceEvent      one message per trace event, ``kind`` one
                              (json / jsonschema)       of part / level / candidates / choice
 ``/quadgrasp/log``           foxglove.Log (pb)         ``bundle.error`` as an ERROR line
+``/quadgrasp/service_log``   foxglove.Log (pb)         the service's own log lines
+                                                       (``bundle.log_line``, WARNING and up)
 ============================ ========================= =======================================
 
 In JSON, numpy arrays are lists and NaN / infinity are ``null``. Points keep the planner's
@@ -112,6 +114,14 @@ TOPIC_REQUEST = "/quadgrasp/request"
 TOPIC_REPLY = "/quadgrasp/reply"
 TOPIC_TRACE = "/quadgrasp/trace"
 TOPIC_LOG = "/quadgrasp/log"
+TOPIC_SERVICE_LOG = "/quadgrasp/service_log"
+_LOG_LEVELS = {
+    "DEBUG": Log.DEBUG,
+    "INFO": Log.INFO,
+    "WARNING": Log.WARNING,
+    "ERROR": Log.ERROR,
+    "CRITICAL": Log.FATAL,
+}
 
 # --- JSON Schemas of the quadgrasp channels -------------------------------------------------
 
@@ -687,6 +697,15 @@ class McapWriter:
         ctx = bundle.context
         # One wall-clock capture for the bundle; never older than the previous bundle's.
         self._next_ns = max(time.time_ns(), self._next_ns)
+        if bundle.log_line is not None:
+            level, name, message = bundle.log_line
+            t = self._tick()
+            log = Log(level=_LOG_LEVELS.get(level, Log.INFO), message=message, name=name)
+            try:
+                self._put(f, TOPIC_SERVICE_LOG, Log, _stamped(log, t).SerializeToString(), t)
+            finally:
+                f.stream.flush()
+            return
         cam = ctx.camera.strip("/") or "camera"
         image: RawImage | CompressedImage | None = None
         image_topic = f"/{cam}/image"

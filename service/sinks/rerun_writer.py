@@ -156,6 +156,10 @@ class RerunWriter:
         rec.set_time("frame", sequence=ctx.frame_id)
         rec.set_time("query", sequence=ctx.sequence)
         rec.set_time("stamp", timestamp=ctx.stamp_ns * 1e-9)
+        if bundle.log_line is not None:
+            level, name, message = bundle.log_line
+            rec.log("log", rr.TextLog(f"{name}: {message}", level=level))
+            return
         if bundle.error is not None:
             code, message = bundle.error
             rec.log(

@@ -151,13 +151,16 @@ def test_grasp_plan_writes_an_rrd(tmp_path: Path) -> None:
     assert rows["/camera/windows/level_1"] == 1
 
 
-def test_the_service_records_every_plan_and_error(tmp_path: Path) -> None:
+def test_the_service_records_every_plan_error_and_warning(tmp_path: Path) -> None:
+    from mcap.reader import make_reader
     from quadgrasp_client import GraspClient, UnknownCamera
+    from quadgrasp_client.protocol import Keys
+    from quadgrasp_client.session import open_session
 
     from tests.conftest import start_service_in
 
-    rrd = tmp_path / "session.rrd"
-    svc = start_service_in(tmp_path, "--rrd", str(rrd))
+    rrd, mcap = tmp_path / "session.rrd", tmp_path / "session.mcap"
+    svc = start_service_in(tmp_path, "--rrd", str(rrd), "--mcap", str(mcap))
     try:
         img = np.ascontiguousarray(demo_scene("u_shape").image)
         with GraspClient(connect=[svc.endpoint], timeout_s=20) as client:
@@ -165,13 +168,29 @@ def test_the_service_records_every_plan_and_error(tmp_path: Path) -> None:
                 assert client.plan("c", image=img).status == "ok"
             with pytest.raises(UnknownCamera):
                 client.plan("nocam")
+            session = open_session(connect=[svc.endpoint])
+            session.put(Keys("cell0").camera("cam0"), b"junk", attachment=b"not json")
+            session.close()
+            while client.health()["bad_frames"] < 1:
+                time.sleep(0.05)
             recording = client.health()["recording"]
     finally:
         assert svc.stop() == 0, svc.log()
     assert recording["dropped"] == 0
     rows = _rows(rrd)
     assert rows["/camera/image"] == 3
-    assert rows["/log"] == 4  # three plans and one error
+    assert rows["/log"] == 5  # three plans, one error reply, one warning (the refused frame)
+    with mcap.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    counts = {
+        c.topic: summary.statistics.channel_message_counts.get(cid, 0)
+        for cid, c in summary.channels.items()
+    }
+    assert counts["/c/image"] == 3
+    assert counts["/quadgrasp/reply"] == 3
+    assert counts["/quadgrasp/log"] == 1
+    assert counts["/quadgrasp/service_log"] == 1
 
 
 # Polling the .rrd while the recorder is still finishing it can meet it without its footer.
