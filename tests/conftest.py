@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -9,7 +10,17 @@ import pytest
 
 from service.process import ServiceProcess, free_port, start_service
 
-__all__ = ["ServiceProcess", "free_port", "service", "start_service_in"]
+__all__ = ["ServiceProcess", "free_port", "rrd_rows", "service", "start_service_in"]
+
+
+def rrd_rows(path: Path) -> collections.Counter[str]:
+    """Rows per entity path of an .rrd file, from rerun's own reader."""
+    from rerun.chunk import RrdReader  # rerun is heavy: only the tests that read .rrd need it
+
+    rows: collections.Counter[str] = collections.Counter()
+    for chunk in RrdReader(path).stream():
+        rows[str(chunk.entity_path)] += chunk.num_rows
+    return rows
 
 
 def start_service_in(

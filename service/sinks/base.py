@@ -133,7 +133,26 @@ def close_all(writers: list[Writer]) -> None:
             _log.warning("closing sink %s failed", type(writer).__name__, exc_info=True)
 
 
-class SinkHub:
+class BoundedQueueMixin:
+    """``submit`` into a bounded queue (``self._queue``: queue.Queue or multiprocessing.Queue),
+    counting what a full queue drops in ``self.dropped`` (under ``self._lock``)."""
+
+    _queue: Any
+    _lock: threading.Lock
+    dropped: int
+
+    def submit(self, bundle: PlanBundle) -> bool:
+        """Queue a bundle for writing; False (and counted) when the queue is full."""
+        try:
+            self._queue.put_nowait(bundle)
+            return True
+        except queue.Full:
+            with self._lock:
+                self.dropped += 1
+            return False
+
+
+class SinkHub(BoundedQueueMixin):
     """Fans plan bundles out to writers on one background thread, behind a bounded queue.
 
     Parameters
@@ -152,16 +171,6 @@ class SinkHub:
         self.failures = 0
         self._thread = threading.Thread(target=self._run, name="sinks", daemon=True)
         self._thread.start()
-
-    def submit(self, bundle: PlanBundle) -> bool:
-        """Queue a bundle for writing; False (and counted) when the queue is full."""
-        try:
-            self._queue.put_nowait(bundle)
-            return True
-        except queue.Full:
-            with self._lock:
-                self.dropped += 1
-            return False
 
     def stats(self) -> dict[str, int]:
         """Written, dropped and failed writes, and the queue length."""

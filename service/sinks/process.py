@@ -18,7 +18,7 @@ import threading
 from dataclasses import dataclass, field
 from typing import Any
 
-from service.sinks.base import PlanBundle, Writer, close_all, write_all
+from service.sinks.base import BoundedQueueMixin, Writer, close_all, write_all
 
 _log = logging.getLogger("service.sinks.process")
 
@@ -70,7 +70,7 @@ def _child(specs: list[WriterSpec], jobs: Any, written: Any, failures: Any) -> N
     close_all(writers)
 
 
-class ProcessSinkHub:
+class ProcessSinkHub(BoundedQueueMixin):
     """Like :class:`~service.sinks.base.SinkHub`, with the writers in a child process.
 
     Parameters
@@ -82,7 +82,7 @@ class ProcessSinkHub:
 
     def __init__(self, specs: list[WriterSpec], *, queue_depth: int = 64) -> None:
         ctx = mp.get_context("spawn")  # never fork a process that runs Zenoh and OpenCV threads
-        self._jobs = ctx.Queue(maxsize=queue_depth)
+        self._queue = ctx.Queue(maxsize=queue_depth)
         self._written = ctx.Value("q", 0)
         self._failures = ctx.Value("q", 0)
         self._lock = threading.Lock()
@@ -90,25 +90,15 @@ class ProcessSinkHub:
         self._proc = ctx.Process(
             target=_child,
             name="quadgrasp-recorder",
-            args=(specs, self._jobs, self._written, self._failures),
+            args=(specs, self._queue, self._written, self._failures),
             daemon=True,
         )
         self._proc.start()
 
-    def submit(self, bundle: PlanBundle) -> bool:
-        """Queue a bundle for the recorder; False (and counted) when the queue is full."""
-        try:
-            self._jobs.put_nowait(bundle)
-            return True
-        except queue.Full:
-            with self._lock:
-                self.dropped += 1
-            return False
-
     def stats(self) -> dict[str, int]:
         """Written, dropped and failed writes, and the queue length."""
         try:
-            queued = self._jobs.qsize()
+            queued = self._queue.qsize()
         except NotImplementedError:  # some platforms lack sem_getvalue
             queued = -1
         with self._lock:
@@ -123,7 +113,7 @@ class ProcessSinkHub:
     def close(self, timeout_s: float = 30.0) -> None:
         """Write what is queued, close the writers, end the child."""
         try:
-            self._jobs.put(None, timeout=timeout_s)
+            self._queue.put(None, timeout=timeout_s)
         except queue.Full:
             _log.warning("recorder queue stuck; stopping the recorder")
         self._proc.join(timeout=timeout_s)
@@ -131,4 +121,4 @@ class ProcessSinkHub:
             _log.warning("recorder did not finish in %.0f s; terminating it", timeout_s)
             self._proc.terminate()
             self._proc.join(timeout=5)
-        self._jobs.close()
+        self._queue.close()

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import collections
 import json
 import shutil
 import subprocess
@@ -17,7 +16,7 @@ from planner_core.scenes import demo_scene
 from service.replay import read_plans, summary, verify
 from service.sinks.base import PlanContext, PlanRecorder
 from service.sinks.mcap_writer import McapWriter
-from tests.conftest import ServiceProcess
+from tests.conftest import ServiceProcess, rrd_rows
 
 RECORDINGS = Path(__file__).resolve().parents[2] / "recordings"
 SESSIONS = sorted(RECORDINGS.glob("*.mcap"))
@@ -78,7 +77,6 @@ def test_a_session_cut_short_is_read_to_its_last_chunk(tmp_path: Path) -> None:
 
 
 def test_conversion_to_rerun(tmp_path: Path) -> None:
-    rerun_chunk = pytest.importorskip("rerun.chunk")
     session = RECORDINGS / "shapes.mcap"
     out = tmp_path / "shapes.rrd"
     proc = subprocess.run(
@@ -89,9 +87,7 @@ def test_conversion_to_rerun(tmp_path: Path) -> None:
         check=False,
     )
     assert proc.returncode == 0, proc.stderr
-    rows: collections.Counter[str] = collections.Counter()
-    for chunk in rerun_chunk.RrdReader(out).store().stream():
-        rows[str(chunk.entity_path)] += chunk.num_rows
+    rows = rrd_rows(out)
     golden = json.loads(session.with_suffix(".summary.json").read_text())
     assert rows["/camera/image"] == sum(r["image_shape"] is not None for r in golden["requests"])
 

@@ -15,6 +15,7 @@ from planner_core import Gripper, PlannerConfig, plan_grasp
 from planner_core.scenes import demo_scene
 from service.sinks.base import PlanBundle, PlanContext, PlanRecorder, SinkHub
 from service.sinks.rerun_writer import RerunWriter
+from tests.conftest import rrd_rows
 
 rerun_chunk = pytest.importorskip("rerun.chunk")
 
@@ -36,14 +37,6 @@ def _bundle(shape: str, sequence: int, **cfg: object) -> PlanBundle:
     return rec.bundle
 
 
-def _rows(path: Path) -> collections.Counter[str]:
-    """Rows per entity path, from rerun's own reader."""
-    rows: collections.Counter[str] = collections.Counter()
-    for chunk in rerun_chunk.RrdReader(path).store().stream():
-        rows[str(chunk.entity_path)] += chunk.num_rows
-    return rows
-
-
 def test_every_level_and_candidate_is_recorded(tmp_path: Path) -> None:
     path = tmp_path / "plans.rrd"
     bundles = [_bundle("u_shape", 0, early_stop=False), _bundle("circle", 1)]
@@ -52,7 +45,7 @@ def test_every_level_and_candidate_is_recorded(tmp_path: Path) -> None:
         assert hub.submit(b)
     hub.close()
     assert hub.stats()["written"] == 2
-    rows = _rows(path)
+    rows = rrd_rows(path)
     assert rows["/camera/image"] == 2
     assert rows["/camera/boundary"] == 2
     # One row per level per plan for windows, candidates and pairs: entity paths per level.
@@ -86,7 +79,7 @@ def test_errors_are_text_logs_and_images_are_optional(tmp_path: Path) -> None:
         )
     )
     writer.close()
-    rows = _rows(path)
+    rows = rrd_rows(path)
     assert rows["/log"] == 1
     assert "/camera/image" not in rows
 
@@ -99,10 +92,10 @@ def test_files_rotate_by_size(tmp_path: Path) -> None:
     writer.close()
     assert len(writer.files) >= 2
     assert writer.files[1].name == "rot-0001.rrd"
-    total = sum(_rows(f)["/camera/image"] for f in writer.files)
+    total = sum(rrd_rows(f)["/camera/image"] for f in writer.files)
     assert total == 4
     for f in writer.files:  # every file carries the static annotation context
-        assert _rows(f)["/camera"] == 1
+        assert rrd_rows(f)["/camera"] == 1
 
 
 def test_a_failing_writer_never_breaks_planning_and_a_full_queue_drops(tmp_path: Path) -> None:
@@ -146,7 +139,7 @@ def test_grasp_plan_writes_an_rrd(tmp_path: Path) -> None:
         check=False,
     )
     assert out.returncode == 0, out.stderr
-    rows = _rows(rrd)
+    rows = rrd_rows(rrd)
     assert rows["/camera/image"] == 1
     assert rows["/camera/windows/level_1"] == 1
 
@@ -177,7 +170,7 @@ def test_the_service_records_every_plan_error_and_warning(tmp_path: Path) -> Non
     finally:
         assert svc.stop() == 0, svc.log()
     assert recording["dropped"] == 0
-    rows = _rows(rrd)
+    rows = rrd_rows(rrd)
     assert rows["/camera/image"] == 3
     assert rows["/log"] == 5  # three plans, one error reply, one warning (the refused frame)
     with mcap.open("rb") as f:
@@ -216,20 +209,20 @@ def test_recordings_survive_a_killed_service(tmp_path: Path) -> None:
             time.sleep(0.05)
     os.kill(svc.proc.pid, signal.SIGKILL)
     svc.proc.wait(timeout=10)
-    # The recorder exits within about a second of its parent; then both files are complete.
-    for _ in range(100):
+    # The recorder exits within about a second of its parent, having finished both files:
+    # then the seeking reader (which needs the footer) reads the MCAP.
+    from mcap.reader import make_reader
+
+    summary = None
+    for _ in range(200):
         try:
-            plans = list(read_plans(mcap))
-            rows = _rows(rrd)
-            if len(plans) == 3 and rows["/camera/image"] == 3:
+            with mcap.open("rb") as f:
+                summary = make_reader(f).get_summary()
+            if summary is not None:
                 break
         except Exception:  # still being finished
             pass
         time.sleep(0.1)
-    assert len(plans) == 3
-    assert rows["/camera/image"] == 3
-    from mcap.reader import make_reader
-
-    with mcap.open("rb") as f:  # the seeking reader too: the file was closed properly
-        summary = make_reader(f).get_summary()
     assert summary is not None
+    assert len(list(read_plans(mcap))) == 3
+    assert rrd_rows(rrd)["/camera/image"] == 3
