@@ -18,6 +18,7 @@ import traceback
 from dataclasses import dataclass
 from typing import Any
 
+import cv2
 import zenoh
 from quadgrasp_client.errors import ProtocolError
 from quadgrasp_client.protocol import PROTOCOL_VERSION, FrameInfo, Keys, error_payload
@@ -121,6 +122,9 @@ class GraspService:
         """Open the session, declare everything, start the threads."""
         cfg = self.config
         self._started = time.monotonic()
+        # The worker threads are the parallelism; OpenCV's own thread pool on top of them
+        # would oversubscribe the cores (one thread is as fast for one plan, measured).
+        cv2.setNumThreads(1)
         self.sinks = open_sinks(cfg)
         self._log_handler = None
         if self.sinks is not None:
