@@ -120,10 +120,12 @@ def test_random_payloads_decode_or_are_refused(
     try:
         image = decode_frame(data, info, **LIMITS)
     except RequestError as exc:
-        assert exc.code in ("bad_image", "too_large")
+        code = exc.code
     else:
+        code = "ok"
         assert image.dtype == np.uint8
         assert image.ndim in (2, 3)
+    assert code in ("ok", "bad_image", "too_large")
 
 
 @settings(max_examples=200, deadline=None)
@@ -141,6 +143,8 @@ def test_truncated_and_mutated_images(data: st.DataObject) -> None:
     try:
         out = decode_frame(bytes(payload), FrameInfo(encoding, 0, 0), **LIMITS)  # type: ignore[arg-type]
     except RequestError as exc:
-        assert exc.code in ("bad_image", "too_large")
+        code = exc.code
     else:
+        code = "ok"
         assert out.dtype == np.uint8
+    assert code in ("ok", "bad_image", "too_large")
