@@ -61,10 +61,18 @@ def start_service(
     cell: str = "cell0",
     log_path: Path | None = None,
     timeout_s: float = 60.0,
+    router: str | None = None,
 ) -> ServiceProcess:
-    """Start the service the way a user does, on a free loopback port, and return once its
-    liveliness token is visible. Extra ``args`` go to ``grasp-service``."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    """Start the service the way a user does, and return once its liveliness token is
+    visible. By default it is a peer listening on a free loopback port; with ``router`` (an
+    endpoint) it is a client of that router, and ``endpoint`` is the router's. Extra ``args``
+    go to ``grasp-service``."""
+    if router is None:
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        where = ["--listen", endpoint]
+    else:
+        endpoint = router
+        where = ["--mode", "client", "--connect", router]
     log = None if log_path is None else log_path.open("wb")
     try:
         proc = subprocess.Popen(
@@ -72,8 +80,7 @@ def start_service(
                 sys.executable,
                 "-m",
                 "service",
-                "--listen",
-                endpoint,
+                *where,
                 "--service-id",
                 service_id,
                 "--cell",
@@ -94,7 +101,7 @@ def start_service(
         # Wait for the port first, so that a service that exits at once is reported at once
         # rather than after the client's connection timeout.
         port = int(endpoint.rsplit(":", 1)[1])
-        while not _accepts(port):
+        while router is None and not _accepts(port):
             if proc.poll() is not None:
                 raise RuntimeError(f"service exited with {proc.returncode}:\n{svc.log()}")
             if time.monotonic() > deadline:
@@ -111,3 +118,50 @@ def start_service(
         svc.stop()
         raise
     return svc
+
+
+_ROUTER_SCRIPT = """
+import json, sys
+import zenoh
+c = zenoh.Config()
+c.insert_json5("mode", '"router"')
+c.insert_json5("listen/endpoints", json.dumps([sys.argv[1]]))
+c.insert_json5("scouting/multicast/enabled", "false")
+session = zenoh.open(c)
+print("ready", flush=True)
+sys.stdin.read()  # until the parent closes our stdin (or kills us)
+session.close()
+"""
+
+
+@dataclass
+class RouterProcess:
+    """A Zenoh router (a Python session in router mode) on a free loopback port."""
+
+    proc: subprocess.Popen[bytes]
+    endpoint: str
+
+    def stop(self, timeout_s: float = 10.0) -> int:
+        """Close its stdin and wait (kill it if it hangs); its exit code."""
+        if self.proc.stdin is not None:
+            self.proc.stdin.close()
+        try:
+            return self.proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            return self.proc.wait()
+
+
+def start_router() -> RouterProcess:
+    """Start a router and return once it listens."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _ROUTER_SCRIPT, endpoint],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+    )
+    assert proc.stdout is not None
+    if proc.stdout.readline().strip() != b"ready":
+        proc.kill()
+        raise RuntimeError("zenoh router did not start")
+    return RouterProcess(proc, endpoint)

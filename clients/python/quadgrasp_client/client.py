@@ -21,6 +21,7 @@ import zenoh
 from numpy.typing import NDArray
 
 from quadgrasp_client.errors import (
+    Busy,
     GraspTimeout,
     ProtocolError,
     QuadgraspError,
@@ -91,20 +92,32 @@ class _ClientCore:
         with self._lock:
             return list(self._live)
 
-    def _pick(self, service_id: str | None, timeout_s: float) -> str:
-        """A live service: the one asked for, else the next in turn (waiting for one)."""
+    def _pick(
+        self, service_id: str | None, timeout_s: float, exclude: frozenset[str] = frozenset()
+    ) -> str:
+        """A live service: the one asked for, else the next in turn among the live ones not in
+        ``exclude`` (waiting for one)."""
         if service_id is not None:
             return check_name("service", service_id)
         deadline = time.monotonic() + timeout_s
         with self._changed:
-            while not self._live:
+            while not (candidates := [s for s in self._live if s not in exclude]):
                 left = deadline - time.monotonic()
                 if left <= 0:
                     raise ServiceUnavailable(self.keys.cell, timeout_s)
                 self._changed.wait(left)
-            sid = self._live[self._next % len(self._live)]
+            sid = candidates[self._next % len(candidates)]
             self._next += 1
             return sid
+
+    def _retry_elsewhere(self, exc: Exception, service_id: str | None, tried: set[str]) -> bool:
+        """Whether another live replica should take a query that ``exc`` ended: the replica
+        asked timed out (or died mid-request) or was busy, and the caller did not pin one.
+        Plan queries change nothing, so asking again is safe."""
+        if service_id is not None or not isinstance(exc, GraspTimeout | Busy):
+            return False
+        with self._lock:
+            return any(s not in tried for s in self._live)
 
     def _request(
         self,
@@ -249,7 +262,9 @@ class GraspClient(_ClientCore):
         timeout_s : float, optional
             Default: the client's ``timeout_s``.
         service_id : str, optional
-            Ask this instance; default: the live instances in turn.
+            Ask this instance; default: the live instances in turn, and a query that one
+            times out on (it died mid-request) or is busy with is asked again of another live
+            instance within the same timeout (plan queries change nothing, so this is safe).
 
         Raises
         ------
@@ -259,13 +274,24 @@ class GraspClient(_ClientCore):
         req, data = self._request(
             camera, frame_id=frame_id, part=part, gripper=gripper, config=config, image=image
         )
-        sid = self._pick(service_id, t)
-        what = f"plan query to {sid}"
-        for reply in self._session.get(
-            self.keys.plan(sid), payload=req.to_json(), attachment=data, timeout=t
-        ):
-            return self._result(reply, req, what, t)
-        raise GraspTimeout(what, t)
+        deadline = time.monotonic() + t
+        tried: set[str] = set()
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise GraspTimeout(f"plan query ({', '.join(sorted(tried))} tried)", t)
+            sid = self._pick(service_id, left, frozenset(tried))
+            what = f"plan query to {sid}"
+            try:
+                for reply in self._session.get(
+                    self.keys.plan(sid), payload=req.to_json(), attachment=data, timeout=left
+                ):
+                    return self._result(reply, req, what, left)
+                raise GraspTimeout(what, left)
+            except (GraspTimeout, Busy) as exc:
+                tried.add(sid)
+                if not self._retry_elsewhere(exc, service_id, tried):
+                    raise
 
     def health(
         self, service_id: str | None = None, *, timeout_s: float | None = None
@@ -377,12 +403,23 @@ class AsyncGraspClient(_ClientCore):
         )
         if service_id is None:
             await self.wait_for_service(t)
-        sid = self._pick(service_id, t)
-        what = f"plan query to {sid}"
-        reply = await self._get(
-            self.keys.plan(sid), what, t, payload=req.to_json(), attachment=data
-        )
-        return self._result(reply, req, what, t)
+        deadline = time.monotonic() + t
+        tried: set[str] = set()
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise GraspTimeout(f"plan query ({', '.join(sorted(tried))} tried)", t)
+            sid = self._pick(service_id, left, frozenset(tried))
+            what = f"plan query to {sid}"
+            try:
+                reply = await self._get(
+                    self.keys.plan(sid), what, left, payload=req.to_json(), attachment=data
+                )
+                return self._result(reply, req, what, left)
+            except (GraspTimeout, Busy) as exc:
+                tried.add(sid)
+                if not self._retry_elsewhere(exc, service_id, tried):
+                    raise
 
     async def health(
         self, service_id: str | None = None, *, timeout_s: float | None = None
