@@ -110,15 +110,6 @@ class _ClientCore:
             self._next += 1
             return sid
 
-    def _retry_elsewhere(self, exc: Exception, service_id: str | None, tried: set[str]) -> bool:
-        """Whether another live replica should take a query that ``exc`` ended: the replica
-        asked timed out (or died mid-request) or was busy, and the caller did not pin one.
-        Plan queries change nothing, so asking again is safe."""
-        if service_id is not None or not isinstance(exc, GraspTimeout | Busy):
-            return False
-        with self._lock:
-            return any(s not in tried for s in self._live)
-
     def _request(
         self,
         camera: str,
@@ -191,6 +182,39 @@ class _ClientCore:
         finally:
             if self._own_session:
                 self._session.close()
+
+
+class _Attempts:
+    """Which replica to ask next for one query, and whether to ask another after a failure.
+
+    Plan queries change nothing, so a query that a replica timed out on (it died
+    mid-request) or was busy with is asked again of the next live replica not yet tried,
+    within the query's one timeout, unless the caller pinned a ``service_id``.
+    """
+
+    def __init__(self, core: _ClientCore, service_id: str | None, timeout_s: float) -> None:
+        self._core = core
+        self._service_id = service_id
+        self._timeout_s = timeout_s
+        self._deadline = time.monotonic() + timeout_s
+        self._tried: set[str] = set()
+
+    def next(self) -> tuple[str, float]:
+        """The replica to ask and the time left (GraspTimeout when none is left)."""
+        left = self._deadline - time.monotonic()
+        if left <= 0:
+            tried = ", ".join(sorted(self._tried))
+            raise GraspTimeout(f"plan query ({tried} tried)", self._timeout_s)
+        return self._core._pick(self._service_id, left, frozenset(self._tried)), left
+
+    def failed(self, sid: str, exc: GraspTimeout | Busy) -> None:
+        """Note a failure; re-raise ``exc`` unless another live replica should be asked."""
+        self._tried.add(sid)
+        if self._service_id is not None:
+            raise exc
+        with self._core._lock:
+            if not any(s not in self._tried for s in self._core._live):
+                raise exc
 
 
 class GraspClient(_ClientCore):
@@ -274,13 +298,9 @@ class GraspClient(_ClientCore):
         req, data = self._request(
             camera, frame_id=frame_id, part=part, gripper=gripper, config=config, image=image
         )
-        deadline = time.monotonic() + t
-        tried: set[str] = set()
+        attempts = _Attempts(self, service_id, t)
         while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                raise GraspTimeout(f"plan query ({', '.join(sorted(tried))} tried)", t)
-            sid = self._pick(service_id, left, frozenset(tried))
+            sid, left = attempts.next()
             what = f"plan query to {sid}"
             try:
                 for reply in self._session.get(
@@ -289,9 +309,7 @@ class GraspClient(_ClientCore):
                     return self._result(reply, req, what, left)
                 raise GraspTimeout(what, left)
             except (GraspTimeout, Busy) as exc:
-                tried.add(sid)
-                if not self._retry_elsewhere(exc, service_id, tried):
-                    raise
+                attempts.failed(sid, exc)
 
     def health(
         self, service_id: str | None = None, *, timeout_s: float | None = None
@@ -403,13 +421,9 @@ class AsyncGraspClient(_ClientCore):
         )
         if service_id is None:
             await self.wait_for_service(t)
-        deadline = time.monotonic() + t
-        tried: set[str] = set()
+        attempts = _Attempts(self, service_id, t)
         while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                raise GraspTimeout(f"plan query ({', '.join(sorted(tried))} tried)", t)
-            sid = self._pick(service_id, left, frozenset(tried))
+            sid, left = attempts.next()
             what = f"plan query to {sid}"
             try:
                 reply = await self._get(
@@ -417,9 +431,7 @@ class AsyncGraspClient(_ClientCore):
                 )
                 return self._result(reply, req, what, left)
             except (GraspTimeout, Busy) as exc:
-                tried.add(sid)
-                if not self._retry_elsewhere(exc, service_id, tried):
-                    raise
+                attempts.failed(sid, exc)
 
     async def health(
         self, service_id: str | None = None, *, timeout_s: float | None = None
