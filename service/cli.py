@@ -39,6 +39,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--prefix", help="key prefix (default quadgrasp)")
     p.add_argument("--service-id", help="this instance's id (default svc-<host>-<pid>)")
     p.add_argument("--workers", type=int, help="planning threads (default 2)")
+    p.add_argument(
+        "--processes", type=int, help="planner processes (default 2; 0 plans in the worker threads)"
+    )
     p.add_argument("--queue-depth", type=int, help="queued queries before 'busy' (default 16)")
     p.add_argument("--frames-per-camera", type=int, help="frames kept per camera (default 8)")
     p.add_argument("--rrd", help="record every plan to this Rerun file (.rrd)")
@@ -69,6 +72,7 @@ def load_config(args: argparse.Namespace) -> ServiceConfig:
         service_id=args.service_id,
         workers=args.workers,
         queue_depth=args.queue_depth,
+        processes=args.processes,
         frames_per_camera=args.frames_per_camera,
         rrd=args.rrd,
         rerun_connect=args.rerun_connect,

@@ -12,7 +12,8 @@ connect = []
 cell = "cell0"
 prefix = "quadgrasp"
 service_id = "svc-<hostname>-<pid>"   # default
-workers = 2                        # planning threads
+workers = 2                        # threads answering queries (each plans one at a time)
+processes = 0                      # planner processes (0: plan in the worker threads)
 queue_depth = 16                   # queries waiting beyond that are answered "busy"
 frames_per_camera = 8              # frames kept per camera for frame_id lookups
 max_frame_bytes = 67108864         # 64 MiB
@@ -78,6 +79,9 @@ class ServiceConfig:
     prefix: str = "quadgrasp"
     service_id: str = field(default_factory=_default_service_id)
     workers: int = 2
+    # Planner processes: more throughput under many clients (both cores plan), at ~2-3 ms more
+    # latency a query for the frame's trip to the process (bench/service.py); 0 by default.
+    processes: int = 0
     queue_depth: int = 16
     frames_per_camera: int = 8
     max_frame_bytes: int = 64 * 1024 * 1024
@@ -96,7 +100,9 @@ class ServiceConfig:
             raise ConfigError("service", str(exc)) from exc
         for name, lo, hi in (
             ("workers", 1, 64),
+            ("processes", 0, 64),
             ("queue_depth", 1, 100_000),
+            ("record_queue_depth", 1, 100_000),
             ("frames_per_camera", 1, 1000),
             ("max_frame_bytes", 1024, 2**40),
             ("max_frame_pixels", 64, 2**31),

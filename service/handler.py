@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import dataclass
 from typing import Any
 
 from quadgrasp_client.errors import ProtocolError
@@ -18,7 +19,7 @@ from service.config import ServiceConfig
 from service.decode import decode_frame
 from service.errors import RequestError
 from service.frames import FrameStore, StoredFrame
-from service.sinks.base import BundleSink, PlanContext, PlanRecorder
+from service.sinks.base import BundleSink, PlanBundle, PlanContext, PlanRecorder
 
 
 def _planner_settings(req: PlanRequest) -> tuple[Gripper, PlannerConfig]:
@@ -42,31 +43,33 @@ def select_part(reply: dict[str, Any], index: int) -> None:
     reply["status"] = "ok" if part["grasp"] is not None else "no_grasp"
 
 
-def handle_plan(
-    payload: bytes | None,
-    attachment: bytes | None,
-    *,
-    store: FrameStore,
-    config: ServiceConfig,
-    sinks: BundleSink | None = None,
-    sequence: int = 0,
-) -> tuple[bytes, dict[str, Any]]:
-    """Answer one plan query.
+@dataclass(frozen=True)
+class PlanJob:
+    """A validated request and its frame, ready to plan. Picklable: it may be planned in a
+    planner process."""
 
-    With ``sinks``, the plan is traced and its bundle (frame, every level and candidate, the
-    reply) is queued for recording; query number ``sequence`` is its place on the ``query``
-    timeline. Recording never blocks: a full queue drops the bundle (counted by the hub).
+    request: PlanRequest
+    gripper: Gripper
+    config: PlannerConfig
+    frame: StoredFrame
+    parse_ms: float
 
-    Returns
-    -------
-    (bytes, dict)
-        The reply's UTF-8 JSON and the same as a dict.
 
-    Raises
-    ------
-    RequestError
-        With the wire code: ``bad_request``, ``unknown_camera``, ``frame_not_found``,
-        ``bad_image``, ``too_large`` or ``planner_error``.
+@dataclass
+class PlanOutcome:
+    """What planning a job gave: the reply, or an error (code, message); and the recording
+    bundle when asked for."""
+
+    reply: dict[str, Any] | None
+    error: tuple[str, str] | None = None
+    bundle: PlanBundle | None = None
+
+
+def prepare_plan(payload: bytes | None, attachment: bytes | None, *, store: FrameStore) -> PlanJob:
+    """Parse and check a plan query and find its frame (cheap: no pixel is touched).
+
+    Raises RequestError: ``bad_request``, ``too_large``, ``bad_image``, ``unknown_camera`` or
+    ``frame_not_found``.
     """
     t0 = time.perf_counter()
     try:
@@ -83,22 +86,41 @@ def handle_plan(
         frame = StoredFrame(attachment, req.image)
     else:
         frame = store.get(req.camera, req.frame_id)
-    image = decode_frame(
-        frame.data, frame.info, max_bytes=config.max_frame_bytes, max_pixels=config.max_frame_pixels
-    )
+    return PlanJob(req, gripper, planner_config, frame, (time.perf_counter() - t0) * 1e3)
+
+
+def execute_plan(
+    job: PlanJob, *, config: ServiceConfig, record: bool = False, sequence: int = 0
+) -> PlanOutcome:
+    """Decode the frame, plan, build the reply dict (and the recording bundle if ``record``).
+
+    Never raises for a bad frame or a planner refusal: those come back as ``error``
+    (``bad_image``, ``too_large``, ``planner_error``), with the bundle of what was planned.
+    """
+    t0 = time.perf_counter()
+    req, frame = job.request, job.frame
+    try:
+        image = decode_frame(
+            frame.data,
+            frame.info,
+            max_bytes=config.max_frame_bytes,
+            max_pixels=config.max_frame_pixels,
+        )
+    except RequestError as exc:
+        return PlanOutcome(None, (exc.code, exc.message))
     recorder = None
-    if sinks is not None:
+    if record:
         recorder = PlanRecorder(
             PlanContext(
                 camera=req.camera,
                 frame_id=frame.info.frame_id,
                 stamp_ns=frame.info.stamp_ns,
                 image=image,
-                gripper=gripper,
+                gripper=job.gripper,
                 request_id=req.request_id,
                 service_id=config.service_id,
                 sequence=sequence,
-                config=planner_config,
+                config=job.config,
                 part=req.part,
                 compressed=(frame.info.encoding, frame.data)
                 if frame.info.encoding in ("png", "jpeg")
@@ -107,16 +129,20 @@ def handle_plan(
         )
     t1 = time.perf_counter()
     try:
-        result = plan_grasp(image, gripper=gripper, config=planner_config, trace=recorder)
+        result = plan_grasp(image, gripper=job.gripper, config=job.config, trace=recorder)
     except PlannerError as exc:
-        if sinks is not None and recorder is not None:
+        bundle = None
+        if recorder is not None:
             recorder.bundle.error = ("planner_error", str(exc))
-            sinks.submit(recorder.bundle)
-        raise RequestError("planner_error", str(exc)) from exc
+            bundle = recorder.bundle
+        return PlanOutcome(None, ("planner_error", str(exc)), bundle)
     t2 = time.perf_counter()
     reply = result.to_dict()
     if req.part is not None:
-        select_part(reply, req.part)
+        try:
+            select_part(reply, req.part)
+        except RequestError as exc:
+            return PlanOutcome(None, (exc.code, exc.message))
     reply.update(
         v=PROTOCOL_VERSION,
         request_id=req.request_id,
@@ -126,11 +152,51 @@ def handle_plan(
         service_id=config.service_id,
     )
     timing = reply["timing_ms"]
-    timing["decode"] = (t1 - t0) * 1e3
+    timing["decode"] = job.parse_ms + (t1 - t0) * 1e3
     timing["plan"] = (t2 - t1) * 1e3
     # Building the reply; the JSON serialisation that follows cannot time itself.
     timing["encode"] = (time.perf_counter() - t2) * 1e3
-    if sinks is not None and recorder is not None:
+    if recorder is not None:
         recorder.bundle.reply = reply
-        sinks.submit(recorder.bundle)
-    return json.dumps(reply).encode(), reply
+    return PlanOutcome(reply, None, None if recorder is None else recorder.bundle)
+
+
+def finish_plan(outcome: PlanOutcome, *, sinks: BundleSink | None) -> tuple[bytes, dict[str, Any]]:
+    """Queue the outcome's bundle for recording; the reply bytes and dict, or RequestError."""
+    if sinks is not None and outcome.bundle is not None:
+        sinks.submit(outcome.bundle)
+    if outcome.error is not None:
+        raise RequestError(*outcome.error)
+    assert outcome.reply is not None
+    return json.dumps(outcome.reply).encode(), outcome.reply
+
+
+def handle_plan(
+    payload: bytes | None,
+    attachment: bytes | None,
+    *,
+    store: FrameStore,
+    config: ServiceConfig,
+    sinks: BundleSink | None = None,
+    sequence: int = 0,
+) -> tuple[bytes, dict[str, Any]]:
+    """Answer one plan query in this process: prepare, execute and finish.
+
+    With ``sinks``, the plan is traced and its bundle (frame, every level and candidate, the
+    reply) is queued for recording; query number ``sequence`` is its place on the ``query``
+    timeline. Recording never blocks: a full queue drops the bundle (counted by the hub).
+
+    Returns
+    -------
+    (bytes, dict)
+        The reply's UTF-8 JSON and the same as a dict.
+
+    Raises
+    ------
+    RequestError
+        With the wire code: ``bad_request``, ``unknown_camera``, ``frame_not_found``,
+        ``bad_image``, ``too_large`` or ``planner_error``.
+    """
+    job = prepare_plan(payload, attachment, store=store)
+    outcome = execute_plan(job, config=config, record=sinks is not None, sequence=sequence)
+    return finish_plan(outcome, sinks=sinks)

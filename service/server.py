@@ -28,7 +28,8 @@ from planner_core import Gripper
 from service.config import ServiceConfig
 from service.errors import RequestError
 from service.frames import FrameStore, StoredFrame
-from service.handler import handle_plan
+from service.handler import finish_plan, handle_plan, prepare_plan
+from service.planning import PlannerPool
 from service.sinks.base import BundleSink, PlanBundle, PlanContext, RecordingLogHandler
 from service.sinks.open import open_sinks
 
@@ -114,6 +115,7 @@ class GraspService:
         self._session: zenoh.Session | None = None
         self._declared: list[Any] = []
         self.sinks: BundleSink | None = None
+        self.planners: PlannerPool | None = None
         self._sequence = itertools.count()
 
     # -- lifecycle -------------------------------------------------------------------------
@@ -126,6 +128,7 @@ class GraspService:
         # would oversubscribe the cores (one thread is as fast for one plan, measured).
         cv2.setNumThreads(1)
         self.sinks = open_sinks(cfg)
+        self.planners = PlannerPool(cfg.processes) if cfg.processes > 0 else None
         self._log_handler = None
         if self.sinks is not None:
             self._log_handler = RecordingLogHandler(self.sinks, cfg.service_id)
@@ -177,6 +180,8 @@ class GraspService:
         self._results.undeclare()
         self._session.close()
         self._session = None
+        if self.planners is not None:
+            self.planners.close()
         if self.sinks is not None:
             if self._log_handler is not None:
                 logging.getLogger("service").removeHandler(self._log_handler)
@@ -257,14 +262,7 @@ class GraspService:
         while (job := self._jobs.get()) is not None:
             sequence = next(self._sequence)
             try:
-                reply, body = handle_plan(
-                    job.payload,
-                    job.attachment,
-                    store=self.store,
-                    config=self.config,
-                    sinks=self.sinks,
-                    sequence=sequence,
-                )
+                reply, body = self._plan(job, sequence)
             except RequestError as exc:
                 self._reply_error(job, exc.code, exc.message)
                 if self.sinks is not None and exc.code != "planner_error":
@@ -289,6 +287,23 @@ class GraspService:
                 self._reply_error(job, "internal", f"{type(exc).__name__}: {exc}")
                 continue
             self._reply_ok(job, reply, body)
+
+    def _plan(self, job: _Job, sequence: int) -> tuple[bytes, dict[str, Any]]:
+        """Answer one plan query: here, or in a planner process when there is a pool."""
+        if self.planners is None:
+            return handle_plan(
+                job.payload,
+                job.attachment,
+                store=self.store,
+                config=self.config,
+                sinks=self.sinks,
+                sequence=sequence,
+            )
+        plan_job = prepare_plan(job.payload, job.attachment, store=self.store)
+        outcome = self.planners.run(
+            plan_job, config=self.config, record=self.sinks is not None, sequence=sequence
+        )
+        return finish_plan(outcome, sinks=self.sinks)
 
     def _reply_ok(self, job: _Job, reply: bytes, body: dict[str, Any]) -> None:
         """Send a plan reply and publish it for monitors."""

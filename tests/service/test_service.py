@@ -417,3 +417,54 @@ def test_check_config(tmp_path: Path) -> None:
         )
         assert out.returncode == 2, text
         assert fragment in out.stderr, (text, out.stderr)
+
+
+def test_planner_processes_give_the_same_answers(tmp_path: Path) -> None:
+    svc = start_service_in(tmp_path, "--processes", "2", service_id="svc-pool")
+    try:
+        shapes = ["square", "u_shape", "washer"]
+        images = {s: _image(s) for s in shapes}
+        with GraspClient(connect=[svc.endpoint], timeout_s=30) as client:
+            for s in shapes:
+                reply = client.plan("c", image=images[s])
+                assert strip_timing(reply.raw["parts"]) == strip_timing(
+                    plan_grasp(images[s]).to_dict()["parts"]
+                )
+            # Errors raised in a planner process come back as typed error replies.
+            junk = tmp_path / "junk.png"
+            junk.write_bytes(b"\x89PNG\r\n\x1a\n" + b"\x00" * 40)
+            with pytest.raises(BadImage):
+                client.plan("c", image=junk)
+            with pytest.raises(PlannerFailed, match="sides must be"):
+                client.plan("c", image=np.zeros((4, 4, 3), np.uint8))
+            health = client.health()
+        assert health["config"]["processes"] == 2
+    finally:
+        assert svc.stop() == 0, svc.log()
+
+
+def _running(pid: int) -> bool:
+    """The process exists and is not a zombie."""
+    status = Path(f"/proc/{pid}/status")
+    return status.exists() and "zombie" not in status.read_text()
+
+
+def test_planner_processes_do_not_outlive_a_killed_service(tmp_path: Path) -> None:
+    import os
+
+    svc = start_service_in(tmp_path, "--processes", "2", service_id="svc-kill")
+    children = [
+        int(p)
+        for p in subprocess.run(
+            ["pgrep", "-P", str(svc.proc.pid)], capture_output=True, text=True, check=False
+        ).stdout.split()
+    ]
+    assert len(children) >= 2
+    os.kill(svc.proc.pid, signal.SIGKILL)
+    svc.proc.wait(timeout=10)
+    deadline = time.monotonic() + 10
+    alive = children
+    while alive and time.monotonic() < deadline:
+        alive = [p for p in alive if _running(p)]
+        time.sleep(0.1)
+    assert alive == []

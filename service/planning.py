@@ -1,0 +1,90 @@
+"""Planning in a pool of processes, so that both cores plan (threads would share one GIL).
+
+The worker threads prepare each query (parse, find the frame: no pixels touched) and hand
+the job to a planner process, which decodes, plans and builds the reply; the frame bytes
+travel once, in the job. Measured with bench/service.py (640x480 mono8, 2 cores): ~1.25x the
+throughput of planner threads at 4 clients, and ~3 ms more per query at one client (the
+frame's trip and the executor); so it is opt-in (``processes``), not the default.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import logging
+import multiprocessing as mp
+import os
+import signal
+import threading
+import time
+
+import cv2
+
+from service.config import ServiceConfig
+from service.handler import PlanJob, PlanOutcome, execute_plan
+
+_log = logging.getLogger("service.planning")
+
+
+def _exit_with_parent(parent: int) -> None:
+    """Leave when the service is gone (killed with -9, it cannot stop the pool itself)."""
+    while os.getppid() == parent:
+        time.sleep(1.0)
+    os._exit(0)
+
+
+def _init_planner() -> None:
+    """In each planner process: one OpenCV thread (the pool is the parallelism); Ctrl-C is
+    for the service, which stops the pool itself; and no outliving the service."""
+    cv2.setNumThreads(1)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
+
+
+def _ready() -> bool:
+    """A no-op job: the pool's processes are up."""
+    return True
+
+
+class PlannerPool:
+    """``processes`` planner processes (spawned: never fork a process running Zenoh)."""
+
+    def __init__(self, processes: int) -> None:
+        self.processes = processes
+        self._lock = threading.Lock()
+        self._pool = self._start()
+        # Warm up: imports and first-call costs are paid now, not by the first queries.
+        for f in [self._pool.submit(_ready) for _ in range(processes)]:
+            f.result()
+
+    def _start(self) -> cf.ProcessPoolExecutor:
+        """A new pool."""
+        return cf.ProcessPoolExecutor(
+            max_workers=self.processes,
+            mp_context=mp.get_context("spawn"),
+            initializer=_init_planner,
+        )
+
+    def run(
+        self, job: PlanJob, *, config: ServiceConfig, record: bool, sequence: int
+    ) -> PlanOutcome:
+        """Plan a job in a planner process (blocking the calling worker thread).
+
+        A planner process that dies (a crash in native code) is replaced, and the query
+        answered ``internal``.
+        """
+        with self._lock:
+            pool = self._pool
+        try:
+            return pool.submit(
+                execute_plan, job, config=config, record=record, sequence=sequence
+            ).result()
+        except cf.process.BrokenProcessPool:
+            _log.error("a planner process died; starting a new pool")
+            with self._lock:
+                if self._pool is pool:
+                    self._pool = self._start()
+            return PlanOutcome(None, ("internal", "the planner process died; retry"))
+
+    def close(self) -> None:
+        """Stop the planner processes (after the jobs in flight)."""
+        self._pool.shutdown(wait=True, cancel_futures=True)
