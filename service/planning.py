@@ -10,6 +10,7 @@ frame's trip and the executor); so it is opt-in (``processes``), not the default
 from __future__ import annotations
 
 import concurrent.futures as cf
+import ctypes
 import logging
 import multiprocessing as mp
 import os
@@ -32,12 +33,26 @@ def _exit_with_parent(parent: int) -> None:
     os._exit(0)
 
 
+def _die_with_parent() -> None:
+    """Ask Linux to kill this process when the thread that started it goes (prctl
+    PR_SET_PDEATHSIG); a no-op elsewhere, where the parent polling still applies."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        pass
+
+
 def _init_planner() -> None:
     """In each planner process: one OpenCV thread (the pool is the parallelism); Ctrl-C is
     for the service, which stops the pool itself; and no outliving the service."""
     cv2.setNumThreads(1)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
+    parent = os.getppid()
+    _die_with_parent()
+    if os.getppid() != parent:  # the service died before the request above took effect
+        os._exit(0)
+    threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
 
 
 def _ready() -> bool:
