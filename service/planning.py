@@ -48,9 +48,12 @@ def _init_planner() -> None:
     for the service, which stops the pool itself; and no outliving the service."""
     cv2.setNumThreads(1)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    parent = os.getppid()
+    # The service's pid as multiprocessing knows it (not getppid(): a planner that finishes
+    # starting after the service died would already see its new parent there).
+    owner = mp.parent_process()
+    parent = owner.pid if owner is not None and owner.pid is not None else os.getppid()
     _die_with_parent()
-    if os.getppid() != parent:  # the service died before the request above took effect
+    if os.getppid() != parent:  # the service is already gone
         os._exit(0)
     threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
 
