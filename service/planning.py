@@ -59,7 +59,10 @@ def _init_planner() -> None:
 
 
 def _ready() -> bool:
-    """A no-op job: the pool's processes are up."""
+    """A warm-up job, long enough that each warm-up submit finds no idle planner and starts
+    a new one: all planners are then started by the service's main thread (the parent-death
+    signal follows the thread that started a process, and the main thread lives longest)."""
+    time.sleep(0.3)
     return True
 
 

@@ -51,7 +51,10 @@ def _child(specs: list[WriterSpec], jobs: Any, written: Any, failures: Any) -> N
             _log.warning("cannot open sink %s; recording without it", spec.target, exc_info=True)
             with failures.get_lock():
                 failures.value += 1
-    parent = os.getppid()
+    # The service's pid as multiprocessing recorded it: getppid() would already name init if
+    # the service died while this process was starting.
+    owner = mp.parent_process()
+    parent = owner.pid if owner is not None and owner.pid is not None else os.getppid()
     while True:
         try:
             bundle = jobs.get(timeout=1.0)
