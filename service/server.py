@@ -24,7 +24,6 @@ from quadgrasp_client.errors import ProtocolError
 from quadgrasp_client.protocol import PROTOCOL_VERSION, FrameInfo, Keys, error_payload
 from quadgrasp_client.session import open_session
 
-from planner_core import Gripper
 from service.config import ServiceConfig
 from service.errors import RequestError
 from service.frames import FrameStore, StoredFrame
@@ -268,14 +267,10 @@ class GraspService:
                 if self.sinks is not None and exc.code != "planner_error":
                     self.sinks.submit(
                         PlanBundle(
-                            PlanContext(
-                                camera="-",
-                                frame_id=0,
+                            PlanContext.without_frame(
                                 stamp_ns=time.time_ns(),
-                                image=None,
-                                gripper=Gripper(),
-                                request_id=_request_id_of(job.payload),
                                 service_id=self.config.service_id,
+                                request_id=_request_id_of(job.payload),
                                 sequence=sequence,
                             ),
                             error=(exc.code, exc.message),

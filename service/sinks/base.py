@@ -50,6 +50,22 @@ class PlanContext:
     # ("png" | "jpeg", bytes) when the frame arrived compressed: recorded as it came.
     compressed: tuple[str, bytes] | None = None
 
+    @staticmethod
+    def without_frame(
+        *, stamp_ns: int, service_id: str | None, request_id: str | None = None, sequence: int = 0
+    ) -> PlanContext:
+        """The context of a record with no frame: a refused request or a log line."""
+        return PlanContext(
+            camera="-",
+            frame_id=0,
+            stamp_ns=stamp_ns,
+            image=None,
+            gripper=Gripper(),
+            request_id=request_id,
+            service_id=service_id,
+            sequence=sequence,
+        )
+
 
 @dataclass
 class PlanBundle:
@@ -208,13 +224,8 @@ class RecordingLogHandler(logging.Handler):
     def emit(self, record: logging.LogRecord) -> None:
         """Queue the record as a log-line bundle (dropped, like plans, when the queue is full)."""
         try:
-            context = PlanContext(
-                camera="-",
-                frame_id=0,
-                stamp_ns=int(record.created * 1e9),
-                image=None,
-                gripper=Gripper(),
-                service_id=self._service_id,
+            context = PlanContext.without_frame(
+                stamp_ns=int(record.created * 1e9), service_id=self._service_id
             )
             self._sinks.submit(
                 PlanBundle(context, log_line=(record.levelname, record.name, self.format(record)))
