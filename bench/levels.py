@@ -10,15 +10,21 @@ off); then the median time of a normal plan (early stopping on) and its ratio to
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
+# Run as a script, this file's folder comes first on sys.path, and bench/logging.py would shadow
+# the standard library's ``logging`` module (and bench/service.py the ``service`` package).
+if sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
+    del sys.path[0]
+
 import argparse
 import json
 import os
 import platform
 import statistics
-import sys
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import cv2
 import numpy as np

@@ -13,13 +13,12 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
-from typing import cast
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from planner_core.config import Gripper
+from planner_core.opposite import sample_nearest
 
 FloatArray = NDArray[np.float64]
 
@@ -38,32 +37,35 @@ def finger_offsets(gripper: Gripper) -> tuple[FloatArray, FloatArray]:
     return out
 
 
-def finger_reach_px(gripper: Gripper) -> int:
-    """Farthest a finger sample lies from its contact, rounded up, plus a pixel of rounding."""
-    return math.ceil(math.hypot(gripper.finger_thickness_px, gripper.finger_width_px / 2)) + 1
+@functools.lru_cache(maxsize=32)
+def _finger_basis(gripper: Gripper) -> NDArray[np.float32]:
+    """(3, S) float32 rows [1, along, across] of the finger samples, for one matrix product."""
+    u, v = finger_offsets(gripper)
+    basis = np.stack([np.ones_like(u), u, v]).astype(np.float32)
+    basis.setflags(write=False)
+    return basis
 
 
 @dataclass(frozen=True)
 class ObstacleMap:
-    """The obstacle mask with a free margin as wide as a finger's reach, so that finger samples
-    around any contact in the image need no bounds checks (outside the image is free).
+    """Where any part lies, as the finger check reads it. Samples off the image are free.
 
     Attributes
     ----------
-    padded : numpy.ndarray
-        (H + 2*pad, W + 2*pad) uint8, nonzero where any part lies.
-    pad : int
+    mask : numpy.ndarray
+        HxW uint8, 1 where any part lies, 0 elsewhere.
     """
 
-    padded: NDArray[np.uint8]
-    pad: int
+    mask: NDArray[np.uint8]
 
     @staticmethod
-    def of(obstacles: NDArray[np.uint8], gripper: Gripper) -> ObstacleMap:
-        """Pad an HxW obstacle mask for ``gripper``."""
-        pad = finger_reach_px(gripper)
-        padded = cv2.copyMakeBorder(obstacles, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
-        return ObstacleMap(cast(NDArray[np.uint8], padded), pad)
+    def of(obstacles: NDArray[np.uint8], gripper: Gripper | None = None) -> ObstacleMap:
+        """The map of an HxW obstacle mask (0 free, 1 part).
+
+        ``gripper`` is not needed (lookups off the mask count as free, so no margin is added);
+        it is accepted so that a map can be built for a given gripper as before.
+        """
+        return ObstacleMap(np.ascontiguousarray(obstacles, dtype=np.uint8))
 
 
 def finger_corners(
@@ -101,9 +103,9 @@ def finger_hits(
     Parameters
     ----------
     obstacles : ObstacleMap
-        Where any part lies (image coordinates), padded for ``gripper``.
+        Where any part lies (image coordinates).
     cx, cy : numpy.ndarray
-        (N,) float64 contact points (inner-face centres), px, within the image.
+        (N,) float64 contact points (inner-face centres), px.
     ox, oy : numpy.ndarray
         (N,) float64 unit axis direction pointing away from the jaw gap.
     gripper : Gripper
@@ -111,15 +113,40 @@ def finger_hits(
     Returns
     -------
     numpy.ndarray
-        (N,) int64 counts of finger samples that fall on obstacle pixels.
+        (N,) int64 counts of finger samples whose nearest pixel is an obstacle pixel.
     """
-    u, v = finger_offsets(gripper)
-    pad = obstacles.pad
-    w = obstacles.padded.shape[1]
-    # Sample = contact + u*outward + v*perp, with perp = (-oy, ox), in padded coordinates.
-    sx = (cx + pad)[:, None] + u[None, :] * ox[:, None] - v[None, :] * oy[:, None]
-    sy = (cy + pad)[:, None] + u[None, :] * oy[:, None] + v[None, :] * ox[:, None]
-    flat = np.rint(sy).astype(np.int64) * w + np.rint(sx).astype(np.int64)
-    hit = np.take(obstacles.padded, flat, mode="clip") != 0
-    counts: NDArray[np.int64] = hit.sum(axis=1)
+    return finger_hits_at(obstacles, np.array([cx, cy]), np.array([ox, oy]), gripper)
+
+
+def finger_hits_at(
+    obstacles: ObstacleMap, contact: FloatArray, outward: FloatArray, gripper: Gripper
+) -> NDArray[np.int64]:
+    """Number of obstacle pixels under each finger, for stacked contacts and directions.
+
+    Parameters
+    ----------
+    obstacles : ObstacleMap
+        Where any part lies (image coordinates).
+    contact : numpy.ndarray
+        (2, N) float64 contact points (inner-face centres), rows x and y, px.
+    outward : numpy.ndarray
+        (2, N) float64 unit axis directions pointing away from the jaw gap.
+    gripper : Gripper
+
+    Returns
+    -------
+    numpy.ndarray
+        (N,) int64 counts of finger samples whose nearest pixel is an obstacle pixel.
+    """
+    n = contact.shape[1]
+    if n == 0:
+        return np.zeros(0, np.int64)
+    # Sample = contact + u*outward + v*perp with perp = (-oy, ox): every sample of every finger
+    # is one matrix product [[cx, ox, -oy], [cy, oy, ox]] @ [1, u, v], and one lookup.
+    a = np.empty((2, n, 3), np.float32)
+    a[:, :, 0], a[:, :, 1] = contact, outward
+    a[0, :, 2], a[1, :, 2] = -outward[1], outward[0]
+    p = a.reshape(2 * n, 3) @ _finger_basis(gripper)
+    hit = sample_nearest(obstacles.mask, p[:n], p[n:], 0)
+    counts: NDArray[np.int64] = (hit != 0).sum(axis=1, dtype=np.int64)
     return counts

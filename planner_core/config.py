@@ -14,6 +14,8 @@ from planner_core.errors import InvalidConfigError
 
 SegmentationMethod = Literal["background", "local", "otsu"]
 ClippedPartPolicy = Literal["error", "skip"]
+# Largest PlannerConfig.top_k: enough alternatives for any cell, and a bound on the reply size.
+MAX_TOP_K = 32
 
 
 def _require(owner: str, name: str, value: object, ok: bool, requirement: str) -> None:
@@ -155,6 +157,12 @@ class PlannerConfig(_FromDict):
     on_clipped_part : {"error", "skip"}
         A part touching the image edge raises :class:`~planner_core.PartClippedError`
         (``"error"``) or is left out of the result (``"skip"``). Default ``"error"``.
+    top_k : int
+        Ranked alternatives per part, 1..32: ``Part.grasps`` holds up to ``top_k`` distinct
+        acceptable grasps, best first (distinct: the fingers go to different places, see
+        :class:`~planner_core.Part`). With early stopping the planner goes on to deeper levels
+        until a part has ``top_k`` distinct grasps (or ``max_level``); 1 is the paper's single
+        grasp. Default 1.
     """
 
     a_curvature: float = 2.0
@@ -173,6 +181,7 @@ class PlannerConfig(_FromDict):
     collision_tolerance_px: int = 3
     curvature_window_px: int = 7
     on_clipped_part: ClippedPartPolicy = "error"
+    top_k: int = 1
 
     def __post_init__(self) -> None:
         owner = "PlannerConfig"
@@ -220,3 +229,4 @@ class PlannerConfig(_FromDict):
             self.on_clipped_part in get_args(ClippedPartPolicy),
             f"must be one of {get_args(ClippedPartPolicy)}",
         )
+        _integer(owner, "top_k", self.top_k, 1, MAX_TOP_K)

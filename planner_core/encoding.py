@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import cast
 
 import cv2
 import numpy as np
@@ -42,8 +43,10 @@ def code_to_theta(codes: NDArray[np.uint8]) -> NDArray[np.float64]:
 
 def theta_to_code(theta: NDArray[np.float64]) -> NDArray[np.uint8]:
     """Quantise angles (rad, any value; taken mod pi) to boundary codes 1..254."""
-    k = np.floor(np.mod(theta, math.pi) * (N_CODES / math.pi)).astype(np.int64)
-    return (np.clip(k, 0, N_CODES - 1) + 1).astype(np.uint8)
+    # mod pi lands in [0, pi), so truncation is the floor; the minimum guards the rounding
+    # of values a hair below pi.
+    k = (np.mod(theta, math.pi) * (N_CODES / math.pi)).astype(np.int64)
+    return (np.minimum(k, N_CODES - 1) + 1).astype(np.uint8)
 
 
 @dataclass(frozen=True)
@@ -68,10 +71,9 @@ class BoundaryImage:
 
 def encode_part(mask: NDArray[np.uint8], *, normal_sigma_px: float = 2.0) -> BoundaryImage:
     """Encode a filled part mask as the paper's boundary image; see :func:`encode_boundary`."""
-    inside = (mask != 0).astype(np.uint8)
-    w = inside.shape[1]
+    inside = cv2.threshold(mask, 0, INTERIOR, cv2.THRESH_BINARY)[1]  # 255 on the part
     eroded = cv2.erode(inside, _KERNEL, borderType=cv2.BORDER_CONSTANT, borderValue=0)
-    out: NDArray[np.uint8] = inside * np.uint8(INTERIOR)
+    out = cast("NDArray[np.uint8]", inside)
     # cv2.findNonZero is ~10x faster than np.nonzero here; it returns int32 (x, y) points in
     # raster order ((N, 1, 2) or (N, 2) depending on the OpenCV version), or None.
     found = cv2.findNonZero(cv2.subtract(inside, eroded))
@@ -81,20 +83,16 @@ def encode_part(mask: NDArray[np.uint8], *, normal_sigma_px: float = 2.0) -> Bou
     points = found.reshape(-1, 2).astype(np.int64)
     xs, ys = points[:, 0], points[:, 1]
     # Blur the 0/255 mask in 8 bits (fast; ample precision for the angle) with a 2-sigma
-    # kernel, pad by one pixel, and take the 3x3 Sobel gradient at the boundary pixels only.
+    # kernel and take the 3x3 Sobel gradient (zero outside the crop, exact in 16 bits); only
+    # the boundary pixels' values are kept.
     k = 2 * math.ceil(2.0 * normal_sigma_px) + 1
     smooth = cv2.GaussianBlur(out, (k, k), normal_sigma_px, borderType=cv2.BORDER_CONSTANT)
-    padded = cv2.copyMakeBorder(smooth, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
-    flat = padded.ravel().astype(np.int32)
-    stride = w + 2
-    i = (ys + 1) * stride + (xs + 1)
-    tl, tc, tr = flat[i - stride - 1], flat[i - stride], flat[i - stride + 1]
-    ml, mr = flat[i - 1], flat[i + 1]
-    bl, bc, br = flat[i + stride - 1], flat[i + stride], flat[i + stride + 1]
-    gx = (tr + 2 * mr + br) - (tl + 2 * ml + bl)
-    gy = (bl + 2 * bc + br) - (tl + 2 * tc + tr)
-    codes = theta_to_code(np.arctan2(gy, gx).astype(np.float64))
-    out[ys, xs] = codes
+    i = ys * out.shape[1] + xs
+    gx = cv2.Sobel(smooth, cv2.CV_16S, 1, 0, ksize=3, borderType=cv2.BORDER_CONSTANT)
+    gy = cv2.Sobel(smooth, cv2.CV_16S, 0, 1, ksize=3, borderType=cv2.BORDER_CONSTANT)
+    theta = np.arctan2(gy.ravel()[i], gx.ravel()[i].astype(np.float64))
+    codes = theta_to_code(theta)
+    out.ravel()[i] = codes
     return BoundaryImage(out, xs, ys, codes)
 
 

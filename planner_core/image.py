@@ -56,4 +56,4 @@ def as_grey(image: object) -> NDArray[np.uint8]:
         return cast(
             NDArray[np.uint8], cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_BGR2GRAY)
         )
-    return cast(NDArray[np.uint8], np.ascontiguousarray(image))
+    return cast("NDArray[np.uint8]", np.ascontiguousarray(image))

@@ -87,7 +87,7 @@ def draw_overlay(
     numpy.ndarray
         HxWx3 uint8 BGR.
     """
-    canvas = cast(NDArray[np.uint8], cv2.cvtColor(as_grey(image), cv2.COLOR_GRAY2BGR))
+    canvas = cast("NDArray[np.uint8]", cv2.cvtColor(as_grey(image), cv2.COLOR_GRAY2BGR))
     if trace is not None:
         for ev in trace.parts:
             codes = ev.encoded

@@ -4,36 +4,45 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, fields
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from planner_core.collision import ObstacleMap, finger_hits
+from planner_core.collision import ObstacleMap, finger_hits_at
 from planner_core.config import Gripper, PlannerConfig
 from planner_core.encoding import BACKGROUND, INTERIOR, code_to_theta, encode_part
 from planner_core.errors import InvalidConfigError
-from planner_core.features import OrientationTables, axial_difference, axis_offset, cost
+from planner_core.features import (
+    NORMAL_HALF_PX,
+    OrientationTables,
+    axial_difference,
+    axis_offset,
+    cost,
+    mean_orientation,
+    spread_of,
+)
 from planner_core.image import as_grey
 from planner_core.opposite import (
+    EDGE_RESOLUTION_PX,
     DistanceMap,
-    edge_crossing,
-    first_exit,
-    first_exit_back,
-    inside_distance,
     inward_sign,
+    opposite_contacts,
 )
-from planner_core.quadtree import Root, Windows, expand
+from planner_core.quadtree import IntArray, Root, Windows
+from planner_core.ranking import distinct_best
 from planner_core.result import (
     Grasp,
     GraspFeatures,
     LevelStats,
     Part,
     PlanResult,
+    Point,
     Status,
     Timing,
 )
-from planner_core.sampling import Samples, midline_samples
+from planner_core.sampling import LevelPlan, level_plan
 from planner_core.segmentation import PartRegion, segment
 from planner_core.trace import (
     CandidateBatch,
@@ -51,151 +60,155 @@ FloatArray = NDArray[np.float64]
 _LEVELS_PER_BATCH = 2
 # Opposite points closer than this along the ray mean a sliver thinner than a pixel.
 _MIN_THICKNESS_PX = 1.0
+# The ray search needs the part's inside map only, not the safe-jump distances.
+_NO_DISTANCES = np.zeros((0, 0), np.float32)
+# 16 unit directions over a half turn, for the part's extent (see _reach_px).
+_DIRECTIONS = np.array([np.cos(np.arange(16) * math.pi / 16), np.sin(np.arange(16) * math.pi / 16)])
+# The defaults, validated once (both are frozen).
+_DEFAULT_GRIPPER = Gripper()
+_DEFAULT_CONFIG = PlannerConfig()
 
 
 @dataclass(frozen=True)
 class _PartContext:
-    """Everything one part's levels look up, built once per part."""
+    """Everything one part's levels look up, built once per part (crop coordinates)."""
 
     region: PartRegion
     encoded: NDArray[np.uint8]
-    dist: DistanceMap
+    inside: DistanceMap
     tables: OrientationTables
     origin: tuple[int, int]
     root: Root
-    centroid: tuple[float, float]  # crop coordinates
+    centroid: tuple[float, float]
     radius_px: float
     max_t_px: float
+    plan: LevelPlan
+    # Per boundary pixel (BoundaryImage order): its column and row; the same as floats with
+    # the unit inward normal (rows x, y, nx, ny; the normal is 0 where the inward side is
+    # unclear); and whether it is clear.
+    xy: IntArray
+    rays: FloatArray
+    clear: NDArray[np.bool_]
 
 
 @dataclass(frozen=True)
 class _Scored:
-    """Scored candidates of one level, crop coordinates; NaN where not computed."""
+    """Scored candidates of a batch (crop coordinates), compact: the per-candidate values are
+    kept only for the ``k`` candidates with an opposite point, at batch positions ``f``."""
 
-    p1: FloatArray  # (N, 2)
-    p2: FloatArray  # (N, 2)
-    nx: FloatArray
-    ny: FloatArray
+    n: int
+    idx: IntArray  # (n,) boundary-pixel index of every candidate
+    f: IntArray  # (k,) positions, increasing
+    p1: FloatArray  # (2, k) rows x, y
+    p2: FloatArray  # (2, k)
+    u: FloatArray  # (2, k) unit axis direction p1 -> p2
     width: FloatArray
     curvature: FloatArray
     parallelism: FloatArray
     com_distance: FloatArray
     cost: FloatArray
-    reason: NDArray[np.uint8]
+    reason_f: NDArray[np.uint8]  # (k,)
 
     def rows(self, a: int, b: int) -> _Scored:
-        """Candidates ``a:b`` (one level of a batch)."""
-        return _Scored(*(getattr(self, f.name)[a:b] for f in fields(self)))
+        """Candidates ``a:b`` of the batch (one level), positions renumbered from 0."""
+        lo, hi = np.searchsorted(self.f, [a, b])
+        return _Scored(
+            b - a,
+            self.idx[a:b],
+            self.f[lo:hi] - a,
+            self.p1[:, lo:hi],
+            self.p2[:, lo:hi],
+            self.u[:, lo:hi],
+            self.width[lo:hi],
+            self.curvature[lo:hi],
+            self.parallelism[lo:hi],
+            self.com_distance[lo:hi],
+            self.cost[lo:hi],
+            self.reason_f[lo:hi],
+        )
+
+    def reasons(self) -> NDArray[np.uint8]:
+        """(n,) Reason of every candidate (no opposite point where not kept)."""
+        reason = np.full(self.n, Reason.NO_OPPOSITE, np.uint8)
+        reason[self.f] = self.reason_f
+        return reason
+
+
+# Boundary codes (1..254) are where an opposite normal can be read.
+_IS_BOUNDARY = np.ones(256, bool)
+_IS_BOUNDARY[BACKGROUND] = _IS_BOUNDARY[INTERIOR] = False
+# The unit normal (mod pi) of every code, 0 for background and interior.
+_CODE_COS = np.nan_to_num(np.cos(code_to_theta(np.arange(256, dtype=np.uint8))))
+_CODE_SIN = np.nan_to_num(np.sin(code_to_theta(np.arange(256, dtype=np.uint8))))
 
 
 def _score(
     ctx: _PartContext,
-    samples: Samples,
-    half: NDArray[np.int64],
+    idx: IntArray,
+    half: IntArray,
     obstacles: ObstacleMap,
     gripper: Gripper,
     config: PlannerConfig,
 ) -> _Scored:
-    """Opposite points, features, cost, opening and collision checks for a batch of samples.
+    """Opposite points, features, cost, opening and collision checks for a batch of candidates.
 
-    ``half`` is each sample's curvature-window half side (px), which depends on its level.
+    ``idx`` are boundary-pixel indices (the first contacts, in order); ``half`` is each one's
+    curvature-window half side (px), which depends on its level.
     """
-    n = len(samples)
-    cx = samples.x.astype(np.float64)
-    cy = samples.y.astype(np.float64)
-    theta1 = code_to_theta(ctx.encoded[samples.y, samples.x])
-    sign = inward_sign(ctx.encoded, cx, cy, np.cos(theta1), np.sin(theta1)).astype(np.float64)
-    nx, ny = sign * np.cos(theta1), sign * np.sin(theta1)
-
-    # Work on the candidates with a clear inward side, then on those with an opposite point
-    # ("f"), in compact arrays; the full (N,) outputs are NaN elsewhere.
-    c = np.flatnonzero(sign != 0)
-    cxc, cyc, nxc, nyc = cx[c], cy[c], nx[c], ny[c]
-    t_exit = first_exit(ctx.dist, cxc, cyc, nxc, nyc, max_t_px=ctx.max_t_px)
-    t_back = first_exit_back(ctx.dist, cxc, cyc, nxc, nyc)
-    ok = np.isfinite(t_exit) & (t_exit > _MIN_THICKNESS_PX) & np.isfinite(t_back)
-    # The last inside sample is 0.5 px before the exit; its pixel is a boundary pixel (it is an
-    # 8-neighbour of the outside pixel), whose code is the opposite normal.
-    t_in = np.where(ok, t_exit - 0.5, 0.0)
-    qx = np.rint(cxc + t_in * nxc).astype(np.int64)
-    qy = np.rint(cyc + t_in * nyc).astype(np.int64)
-    code2 = ctx.encoded[qy, qx]
-    ok &= (code2 != BACKGROUND) & (code2 != INTERIOR)
-    g = np.flatnonzero(ok)
+    # Work on the candidates with a clear inward side ("c"), then on those with an opposite
+    # point ("f"), in compact (2, m) arrays of x and y rows.
+    c = ctx.clear[idx].nonzero()[0]
+    bc = idx[c]
+    rays = ctx.rays[:, bc]
+    o, u = rays[:2], rays[2:]
+    t1, t_exit, t2 = opposite_contacts(ctx.inside, o, u, max_t_px=ctx.max_t_px)
+    ok = (t_exit > _MIN_THICKNESS_PX) & (t_exit < np.inf) & (t1 >= 0)
+    # The pixel just inside the edge crossing is the last one the axis passes through before
+    # leaving the part, so a boundary pixel (an 8-neighbour of the outside one after it): its
+    # code is the opposite normal.
+    q = np.rint(o + np.where(ok, t2 - EDGE_RESOLUTION_PX / 2, 0.0) * u).astype(np.int64)
+    ok &= _IS_BOUNDARY[ctx.encoded.ravel()[q[1] * ctx.encoded.shape[1] + q[0]]]
+    g = ok.nonzero()[0]
     f = c[g]
     k = f.size
-    theta2f = code_to_theta(code2[g])
-    # Contacts sit on the part's pixel edge: where the axis crosses out of the part behind the
-    # first contact and beyond the opposite one, each found by bisection (both in one batch).
-    t_out = np.concatenate([t_back[g], t_exit[g]])
-    crossing = edge_crossing(
-        ctx.dist,
-        np.tile(cx[f], 2),
-        np.tile(cy[f], 2),
-        np.concatenate([-nx[f], nx[f]]),
-        np.concatenate([-ny[f], ny[f]]),
-        t_out - 0.5,
-        t_out,
+    o, u, t1, t2, q = o[:, g], u[:, g], t1[g], t2[g], q[:, g]
+    # Contacts sit on the part's pixel edge, behind the first contact and beyond the opposite.
+    p1 = o - t1 * u
+    p2 = o + t2 * u
+    # Box moments at both contacts: the level's curvature window, then the normal's 7x7 box.
+    centres = np.concatenate([ctx.xy[:, bc[g]], q, ctx.xy[:, bc[g]], q], axis=1)
+    box = ctx.tables.box_moments(
+        centres[0],
+        centres[1],
+        np.concatenate([half[f], half[f], np.full(2 * k, NORMAL_HALF_PX)]),
     )
-    t1, t2 = crossing[:k], crossing[k:]
-    p1f = np.stack([cx[f] - t1 * nx[f], cy[f] - t1 * ny[f]], axis=1)
-    p2f = np.stack([cx[f] + t2 * nx[f], cy[f] + t2 * ny[f]], axis=1)
-    spread = ctx.tables.spread(
-        np.concatenate([samples.x[f], qx[g]]),
-        np.concatenate([samples.y[f], qy[g]]),
-        np.tile(half[f], 2),
-    )
-    curvature_f = 0.5 * (spread[:k] + spread[k:])
-    parallelism_f = axial_difference(theta1[f], theta2f)
-    com_f = axis_offset(p1f[:, 0], p1f[:, 1], nx[f], ny[f], ctx.centroid) / ctx.radius_px
-    cost_f = cost(curvature_f, parallelism_f, com_f, config)
-    width_f = t1 + t2
+    spread = spread_of(box[: 2 * k])
+    curvature = 0.5 * (spread[:k] + spread[k:])
+    normal = mean_orientation(box[2 * k :])
+    parallelism = axial_difference(normal[:k], normal[k:])
+    com = axis_offset(p1[0], p1[1], u[0], u[1], ctx.centroid) / ctx.radius_px
+    total = cost(curvature, parallelism, com, config)
+    width = t1 + t2
 
-    reason_f = np.full(k, Reason.ACCEPTED, np.uint8)
-    wide = width_f > gripper.max_opening_px
-    reason_f[wide] = Reason.WIDTH
-    reason_f[~wide & (cost_f > config.accept_cost)] = Reason.COST
-    check = np.flatnonzero(reason_f == Reason.ACCEPTED)
+    reason = np.full(k, Reason.ACCEPTED, np.uint8)
+    wide = width > gripper.max_opening_px
+    reason[wide] = Reason.WIDTH
+    reason[~wide & (total > config.accept_cost)] = Reason.COST
+    check = (reason == Reason.ACCEPTED).nonzero()[0]
     if check.size:
         # Both fingers of every candidate in one batch: finger 1 outward from p1, 2 from p2.
-        ox, oy = ctx.origin
         m = check.size
-        ux, uy = nx[f[check]], ny[f[check]]
-        hits = finger_hits(
+        uc = u[:, check]
+        hits = finger_hits_at(
             obstacles,
-            np.concatenate([p1f[check, 0], p2f[check, 0]]) + ox,
-            np.concatenate([p1f[check, 1], p2f[check, 1]]) + oy,
-            np.concatenate([-ux, ux]),
-            np.concatenate([-uy, uy]),
+            np.concatenate([p1[:, check], p2[:, check]], axis=1)
+            + np.array([[ctx.origin[0]], [ctx.origin[1]]]),
+            np.concatenate([-uc, uc], axis=1),
             gripper,
         )
         tol = config.collision_tolerance_px
-        reason_f[check[(hits[:m] > tol) | (hits[m:] > tol)]] = Reason.COLLISION
-
-    def full(values: FloatArray) -> FloatArray:
-        out = np.full(n, np.nan)
-        out[f] = values
-        return out
-
-    # Without an opposite point, p1 is drawn half a pixel out from its boundary pixel.
-    p1 = np.stack([cx - 0.5 * nx, cy - 0.5 * ny], axis=1)
-    p1[f] = p1f
-    p2 = np.full((n, 2), np.nan)
-    p2[f] = p2f
-    reason = np.full(n, Reason.NO_OPPOSITE, np.uint8)
-    reason[f] = reason_f
-    return _Scored(
-        p1,
-        p2,
-        nx,
-        ny,
-        full(width_f),
-        full(curvature_f),
-        full(parallelism_f),
-        full(com_f),
-        full(cost_f),
-        reason,
-    )
+        reason[check[(hits[:m] > tol) | (hits[m:] > tol)]] = Reason.COLLISION
+    return _Scored(idx.size, idx, f, p1, p2, u, width, curvature, parallelism, com, total, reason)
 
 
 def _context(region: PartRegion, config: PlannerConfig) -> _PartContext:
@@ -204,29 +217,57 @@ def _context(region: PartRegion, config: PlannerConfig) -> _PartContext:
     boundary = encode_part(mask, normal_sigma_px=config.normal_sigma_px)
     x, y, w, h = region.bbox
     ox, oy = origin
+    root = Root.around((x - ox, y - oy, w, h))
+    xy = np.array([boundary.xs, boundary.ys])
+    rays = np.empty((4, xy.shape[1]))
+    rays[:2] = xy
+    rays[2], rays[3] = _CODE_COS[boundary.codes], _CODE_SIN[boundary.codes]
+    # The inward side of every boundary pixel, once per part (a level's candidates are a few
+    # of them, and the cost of this is per call, not per pixel).
+    sign = inward_sign(boundary.encoded, rays[0], rays[1], rays[2], rays[3])
+    rays[2:] *= sign
     return _PartContext(
         region=region,
         encoded=boundary.encoded,
-        dist=inside_distance(mask),
+        # The region's mask is 1 on the part and 0 elsewhere: the inside map as it is.
+        inside=DistanceMap(mask, _NO_DISTANCES),
         tables=OrientationTables.of(boundary),
         origin=origin,
-        root=Root.around((x - ox, y - oy, w, h)),
+        root=root,
         centroid=(region.centroid_xy[0] - ox, region.centroid_xy[1] - oy),
         radius_px=math.sqrt(region.area_px / math.pi),
-        max_t_px=math.hypot(w, h) + 2.0,
+        max_t_px=_reach_px(region) + 2.0,
+        plan=level_plan(boundary.xs, boundary.ys, root, mask.shape, config.max_level),
+        xy=xy,
+        rays=rays,
+        clear=sign != 0,
     )
 
 
+def _reach_px(region: PartRegion) -> float:
+    """An upper bound of the part's diameter (px between pixel centres): the longest axis a
+    ray across it can have, so the opposite search need look no farther.
+
+    The largest extent of the outline's points over 16 directions, divided by cos(pi/32)
+    (every direction is within pi/32 of one of them); never more than the bbox's diagonal.
+    """
+    _, _, w, h = region.bbox
+    points = region.contour.reshape(-1, 2).astype(np.float64)
+    along = points @ _DIRECTIONS
+    reach = float((along.max(axis=0) - along.min(axis=0)).max()) / math.cos(math.pi / 32)
+    return min(reach, math.hypot(w, h))
+
+
 def _grasp(ctx: _PartContext, s: _Scored, i: int, level: int) -> Grasp:
-    """The grasp of candidate ``i``, in image coordinates."""
+    """The grasp of compact candidate ``i``, in image coordinates."""
     ox, oy = ctx.origin
-    p1 = (float(s.p1[i, 0] + ox), float(s.p1[i, 1] + oy))
-    p2 = (float(s.p2[i, 0] + ox), float(s.p2[i, 1] + oy))
+    p1 = (float(s.p1[0, i] + ox), float(s.p1[1, i] + oy))
+    p2 = (float(s.p2[0, i] + ox), float(s.p2[1, i] + oy))
     return Grasp(
         p1=p1,
         p2=p2,
         center=((p1[0] + p2[0]) / 2.0, (p1[1] + p2[1]) / 2.0),
-        angle_rad=float(math.atan2(s.ny[i], s.nx[i]) % math.pi),
+        angle_rad=float(math.atan2(s.u[1, i], s.u[0, i]) % math.pi),
         width_px=float(s.width[i]),
         cost=float(s.cost[i]),
         features=GraspFeatures(
@@ -251,6 +292,29 @@ def _window_boxes(ctx: _PartContext, windows: Windows) -> FloatArray:
     ).astype(np.float64)
 
 
+@dataclass
+class _Pool:
+    """The accepted candidates of the levels scored so far, for ranked alternatives."""
+
+    rows: list[tuple[_Scored, IntArray, int]]
+
+    def ranked(self, ctx: _PartContext, k: int, min_separation_px: float) -> tuple[Grasp, ...]:
+        """Up to ``k`` distinct grasps, best first (see :mod:`planner_core.ranking`)."""
+        if not self.rows:
+            return ()
+        # Concatenated in candidate order (level, then sampling order) for the tie-break.
+        costs = np.concatenate([s.cost[a] for s, a, _ in self.rows])
+        p1 = np.concatenate([s.p1[:, a].T for s, a, _ in self.rows])
+        p2 = np.concatenate([s.p2[:, a].T for s, a, _ in self.rows])
+        which = np.concatenate([np.full(a.size, j) for j, (_, a, _) in enumerate(self.rows)])
+        at = np.concatenate([a for _, a, _ in self.rows])
+        out = []
+        for i in distinct_best(costs, p1, p2, k, min_separation_px).tolist():
+            s, _, level = self.rows[int(which[i])]
+            out.append(_grasp(ctx, s, int(at[i]), level))
+        return tuple(out)
+
+
 def _plan_part(
     region: PartRegion,
     obstacles: ObstacleMap,
@@ -258,7 +322,9 @@ def _plan_part(
     config: PlannerConfig,
     trace: TraceObserver | None,
 ) -> Part:
-    """Quadtree levels over one part until a level has an acceptable grasp (or max_level)."""
+    """Quadtree levels over one part until a level has an acceptable grasp (or max_level);
+    with ``top_k > 1``, until the levels so far have ``top_k`` distinct ones."""
+    t_start = time.perf_counter()
     ctx = _context(region, config)
     if trace is not None:
         emit(
@@ -273,71 +339,96 @@ def _plan_part(
                 ctx.origin,
             ),
         )
-    seen = np.zeros(ctx.encoded.shape, bool)
-    windows: Windows | None = None
+    top_k = config.top_k
     best: Grasp | None = None
+    ranked: tuple[Grasp, ...] = ()
+    pool = _Pool([])
     levels: list[LevelStats] = []
     level = 0
+    starts = ctx.plan.starts
     # Levels are scored in batches (two at a time with early stopping, all at once without):
     # a level costs mostly fixed per-call overhead, so scoring the next level alongside is
     # nearly free, and early stopping still returns exactly the first level's best grasp.
     batch = _LEVELS_PER_BATCH if config.early_stop else config.max_level
+    stop = False
     for first in range(1, config.max_level + 1, batch):
-        expanded: list[tuple[Windows, Samples, float]] = []
-        for _ in range(first, min(first + batch, config.max_level + 1)):
-            t0 = time.perf_counter()
-            windows = expand(
-                windows, root=ctx.root, count_table=ctx.tables.count, shape=ctx.encoded.shape
-            )
-            samples = midline_samples(ctx.encoded, windows, seen)
-            expanded.append((windows, samples, time.perf_counter() - t0))
-            if len(windows) == 0:
-                break
-        half = np.concatenate(
-            [
-                np.full(len(smp), max(round(win.size_px), config.curvature_window_px) // 2)
-                for win, smp, _ in expanded
-            ]
-        )
+        last = min(first + batch - 1, config.max_level)
         t0 = time.perf_counter()
+        counts = starts[first + 1 : last + 2] - starts[first : last + 1]
+        sizes = [
+            max(round(ctx.root.side / (1 << lv)), config.curvature_window_px) // 2
+            for lv in range(first, last + 1)
+        ]
         scored = _score(
-            ctx, Samples.concat([smp for _, smp, _ in expanded]), half, obstacles, gripper, config
+            ctx,
+            ctx.plan.order[starts[first] : starts[last + 1]],
+            np.repeat(np.array(sizes, np.int64), counts),
+            obstacles,
+            gripper,
+            config,
         )
-        score_s = time.perf_counter() - t0
-        total = max(len(scored.reason), 1)
-        offset = 0
-        stop = False
-        for win, smp, expand_s in expanded:
-            level, n = win.level, len(smp)
-            rows = scored.rows(offset, offset + n)
-            offset += n
-            accepted = np.flatnonzero(rows.reason == Reason.ACCEPTED)
-            if accepted.size:
-                # argmin takes the first of equal costs: sampling order is deterministic.
-                i = int(accepted[np.argmin(rows.cost[accepted])])
-                if best is None or rows.cost[i] < best.cost:
-                    best = _grasp(ctx, rows, i, level)
-            # The batch's scoring time is shared out by candidate count.
-            time_ms = (expand_s + score_s * n / total) * 1e3
-            levels.append(LevelStats(level, len(win), n, int(accepted.size), time_ms))
+        windows = ctx.plan.window_counts(first, last)
+        t1 = time.perf_counter()
+        # The batch's time (and the part's setup, with the first batch) is shared out by
+        # candidate count.
+        batch_s = t1 - (t_start if first == 1 else t0)
+        total = max(scored.n, 1)
+        # Each level's candidates: batch positions bounds[j]:bounds[j + 1], compact rows
+        # spans[j]:spans[j + 1].
+        bounds = starts[first : last + 2] - starts[first]
+        spans = np.searchsorted(scored.f, bounds).tolist()
+        for j, level in enumerate(range(first, last + 1)):
+            n = int(counts[j])
+            lo, hi = spans[j], spans[j + 1]
+            accepted = lo + (scored.reason_f[lo:hi] == Reason.ACCEPTED).nonzero()[0]
+            if top_k == 1:
+                if accepted.size:
+                    # argmin takes the first of equal costs: sampling order is deterministic.
+                    i = int(accepted[scored.cost[accepted].argmin()])
+                    if best is None or scored.cost[i] < best.cost:
+                        best = _grasp(ctx, scored, i, level)
+                found = best is not None
+            else:
+                if accepted.size:
+                    pool.rows.append((scored, accepted, level))
+                    ranked = pool.ranked(ctx, top_k, gripper.finger_width_px)
+                found = len(ranked) >= top_k
+            n_windows = windows[j]
+            levels.append(
+                LevelStats(level, n_windows, n, int(accepted.size), batch_s * n / total * 1e3)
+            )
             if trace is not None:
-                _emit_level(trace, ctx, win, rows, levels[-1])
-            stop = (config.early_stop and best is not None) or len(win) == 0
+                _emit_level(trace, ctx, scored.rows(int(bounds[j]), int(bounds[j + 1])), levels[-1])
+            stop = (config.early_stop and found) or n_windows == 0
             if stop:
                 break
         if stop:
             break
+    if top_k == 1:
+        ranked = () if best is None else (best,)
+    else:
+        best = ranked[0] if ranked else None
     if trace is not None:
-        emit(trace, "on_choice", ChoiceEvent(region.index, best, level))
-    return Part(region.index, region.centroid_xy, region.area_px, region.bbox, best, tuple(levels))
+        emit(trace, "on_choice", ChoiceEvent(region.index, best, level, ranked))
+    return Part(
+        region.index,
+        region.centroid_xy,
+        region.area_px,
+        region.bbox,
+        best,
+        tuple(levels),
+        ranked,
+        top_k,
+    )
 
 
-def _emit_level(
-    trace: TraceObserver, ctx: _PartContext, windows: Windows, s: _Scored, stats: LevelStats
-) -> None:
+def _emit_level(trace: TraceObserver, ctx: _PartContext, s: _Scored, stats: LevelStats) -> None:
     """Send one level's window and candidate events, in image coordinates."""
     offset = np.array(ctx.origin, np.float64)
     idx = ctx.region.index
+    windows = Windows.of_cells(
+        stats.level, ctx.plan.cells[:, stats.level - 1], root=ctx.root, shape=ctx.encoded.shape
+    )
     emit(
         trace,
         "on_level",
@@ -351,20 +442,33 @@ def _emit_level(
             stats.time_ms,
         ),
     )
+
+    def full(values: FloatArray) -> FloatArray:
+        out = np.full(s.n, np.nan)
+        out[s.f] = values
+        return out
+
+    # Without an opposite point, p1 is drawn half a pixel out from its boundary pixel (on it
+    # where the inward side is unclear).
+    rays = ctx.rays[:, s.idx]
+    p1 = (rays[:2] - 0.5 * rays[2:]).T
+    p1[s.f] = s.p1.T
+    p2 = np.full((s.n, 2), np.nan)
+    p2[s.f] = s.p2.T
     emit(
         trace,
         "on_candidates",
         CandidateBatch(
             idx,
             stats.level,
-            s.p1 + offset,
-            s.p2 + offset,
-            s.width,
-            s.curvature,
-            s.parallelism,
-            s.com_distance,
-            s.cost,
-            s.reason,
+            p1 + offset,
+            p2 + offset,
+            full(s.width),
+            full(s.curvature),
+            full(s.parallelism),
+            full(s.com_distance),
+            full(s.cost),
+            s.reasons(),
         ),
     )
 
@@ -387,7 +491,7 @@ def _sum_levels(parts: list[Part]) -> tuple[LevelStats, ...]:
 def plan_grasp(
     image: NDArray[np.uint8],
     *,
-    gripper: Gripper | None = None,
+    gripper: Gripper | Callable[[Point], Gripper] | None = None,
     config: PlannerConfig | None = None,
     trace: TraceObserver | None = None,
 ) -> PlanResult:
@@ -398,8 +502,10 @@ def plan_grasp(
     image : numpy.ndarray
         HxW uint8 grey or HxWx3 uint8 BGR, the camera looking down on the parts. Parts must not
         touch the image border.
-    gripper : Gripper, optional
-        Jaw opening and finger rectangles in pixels; default ``Gripper()``.
+    gripper : Gripper or callable, optional
+        Jaw opening and finger rectangles in pixels; default ``Gripper()``. Or a function of a
+        part's centroid (x, y) px giving that part's gripper (a caller whose pixel scale varies
+        across the image, e.g. a gripper sized in mm seen in perspective).
     config : PlannerConfig, optional
         Cost weights, acceptance, levels, segmentation; default ``PlannerConfig()``.
     trace : TraceObserver, optional
@@ -420,17 +526,28 @@ def plan_grasp(
         A part touches the image edge (unless ``config.on_clipped_part == "skip"``).
     """
     t0 = time.perf_counter()
-    gripper = Gripper() if gripper is None else gripper
-    config = PlannerConfig() if config is None else config
-    if not isinstance(gripper, Gripper):
-        raise InvalidConfigError("plan_grasp", "gripper", gripper, "must be a Gripper")
+    gripper = _DEFAULT_GRIPPER if gripper is None else gripper
+    config = _DEFAULT_CONFIG if config is None else config
+    if not (isinstance(gripper, Gripper) or callable(gripper)):
+        raise InvalidConfigError(
+            "plan_grasp", "gripper", gripper, "must be a Gripper or a function giving one"
+        )
     if not isinstance(config, PlannerConfig):
         raise InvalidConfigError("plan_grasp", "config", config, "must be a PlannerConfig")
     grey = as_grey(image)
     seg = segment(grey, config)
     t1 = time.perf_counter()
-    obstacles = ObstacleMap.of(seg.obstacles, gripper)
-    parts = [_plan_part(r, obstacles, gripper, config, trace) for r in seg.parts]
+    obstacle_maps: dict[Gripper, ObstacleMap] = {}
+    parts = []
+    for region in seg.parts:
+        g = gripper if isinstance(gripper, Gripper) else gripper(region.centroid_xy)
+        if not isinstance(g, Gripper):
+            raise InvalidConfigError(
+                "plan_grasp", "gripper", g, f"the function gave no Gripper for part {region.index}"
+            )
+        if g not in obstacle_maps:
+            obstacle_maps[g] = ObstacleMap.of(seg.obstacles, g)
+        parts.append(_plan_part(region, obstacle_maps[g], g, config, trace))
     parts.sort(key=lambda p: (p.grasp is None, p.grasp.cost if p.grasp else 0.0, p.index))
     best = parts[0].grasp if parts else None
     status: Status = "no_part" if not parts else ("ok" if best is not None else "no_grasp")

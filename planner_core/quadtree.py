@@ -53,6 +53,16 @@ class Windows:
     def __len__(self) -> int:
         return int(self.ix.size)
 
+    @staticmethod
+    def of_cells(level: int, cells: IntArray, *, root: Root, shape: tuple[int, int]) -> Windows:
+        """The windows of ``level`` whose row-major cell indices ``iy * 2^level + ix`` are
+        ``cells`` (made unique and sorted, i.e. row-major like :func:`expand`)."""
+        cells = np.unique(cells)
+        n = 1 << level
+        ix, iy = cells % n, cells // n
+        x0, y0, x1, y1 = _bounds(ix, iy, level, root, shape)
+        return Windows(level, ix, iy, x0, y0, x1, y1, root.side / n)
+
 
 def summed_area(values: NDArray[np.float32]) -> NDArray[np.float32]:
     """(H+1)x(W+1) float32 summed-area table of an HxW float32 array.
@@ -60,7 +70,7 @@ def summed_area(values: NDArray[np.float32]) -> NDArray[np.float32]:
     float32 is exact for counts below 2**24 and ample for the sums of unit vectors taken
     here (only boundary pixels are nonzero), at a third of the cost of float64.
     """
-    return cast(NDArray[np.float32], cv2.integral(values, sdepth=cv2.CV_32F))
+    return cast("NDArray[np.float32]", cv2.integral(values, sdepth=cv2.CV_32F))
 
 
 def box_sum(

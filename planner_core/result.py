@@ -159,9 +159,22 @@ class Part:
     bbox : tuple of int
         (x, y, w, h), px.
     grasp : Grasp or None
-        Best grasp of this part, None if none is acceptable through ``max_level``.
+        Best grasp of this part, None if none is acceptable through ``max_level``; always
+        ``grasps[0]`` when there is one.
     levels : tuple of LevelStats
         The levels examined for this part.
+    grasps : tuple of Grasp
+        Up to ``PlannerConfig.top_k`` distinct acceptable grasps, by increasing cost (ties in
+        candidate order: level, then sampling order). Two grasps are distinct when their
+        fingers go to different places: under the better matching of their contacts
+        (``p1``-``p1`` and ``p2``-``p2``, or crosswise), the larger of the two contact
+        displacements is at least ``Gripper.finger_width_px``. Chosen greedily: each grasp is
+        the cheapest remaining candidate distinct from every grasp chosen before it. Fewer
+        than ``top_k`` when the part has fewer distinct acceptable grasps within the levels
+        examined. With ``top_k == 1`` it is ``(grasp,)``, or ``()`` without a grasp.
+    top_k : int
+        The ``PlannerConfig.top_k`` the part was planned with. ``to_dict()`` has ``"grasps"``
+        only when it is above 1, so that a default plan's dict (the wire format) is unchanged.
     """
 
     index: int
@@ -170,17 +183,22 @@ class Part:
     bbox: tuple[int, int, int, int]
     grasp: Grasp | None
     levels: tuple[LevelStats, ...]
+    grasps: tuple[Grasp, ...] = ()
+    top_k: int = 1
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-able dict."""
-        return {
+        """JSON-able dict; ``"grasps"`` (the ranked alternatives) only when ``top_k > 1``."""
+        out: dict[str, Any] = {
             "index": self.index,
             "centroid": _pt(self.centroid),
             "area_px": float(self.area_px),
             "bbox": [int(v) for v in self.bbox],
             "grasp": None if self.grasp is None else self.grasp.to_dict(),
-            "levels": [s.to_dict() for s in self.levels],
         }
+        if self.top_k > 1:
+            out["grasps"] = [g.to_dict() for g in self.grasps]
+        out["levels"] = [s.to_dict() for s in self.levels]
+        return out
 
 
 @dataclass(frozen=True)

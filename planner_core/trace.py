@@ -132,11 +132,15 @@ class CandidateBatch:
 
 @dataclass(frozen=True)
 class ChoiceEvent:
-    """The planner settled on a part's grasp (None: nothing acceptable through ``level``)."""
+    """The planner settled on a part's grasp (None: nothing acceptable through ``level``).
+
+    ``grasps`` are the part's ranked alternatives (``Part.grasps``), best first.
+    """
 
     part_index: int
     grasp: Grasp | None
     level: int
+    grasps: tuple[Grasp, ...] = ()
 
 
 class TraceObserver:
