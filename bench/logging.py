@@ -17,8 +17,9 @@ from pathlib import Path
 
 # Run as a script, this file's folder comes first on sys.path, and its name would shadow the
 # standard library's ``logging`` module (and bench/service.py the ``service`` package).
+# The repository root goes there instead (for bench._common).
 if sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
-    del sys.path[0]
+    sys.path[0] = str(Path(__file__).resolve().parent.parent)
 
 import argparse
 import json
@@ -32,6 +33,7 @@ from collections.abc import Callable
 import numpy as np
 from quadgrasp_client.protocol import FrameInfo, PlanRequest
 
+from bench._common import pct
 from service.config import ServiceConfig
 from service.demo import demo_tray
 from service.frames import FrameStore, StoredFrame
@@ -40,11 +42,6 @@ from service.sinks.open import writer_specs
 from service.sinks.process import ProcessSinkHub, WriterSpec
 
 TARGET_RATIO = 1.3
-
-
-def _percentile(values: list[float], q: float) -> float:
-    """The q-th percentile (0..100), linear interpolation."""
-    return float(np.percentile(np.asarray(values), q))
 
 
 def run(
@@ -79,7 +76,7 @@ def run(
         "condition": name,
         "requests": n,
         "p50_ms": statistics.median(times),
-        "p99_ms": _percentile(times, 99),
+        "p99_ms": pct(times, 99),
         "mean_ms": statistics.fmean(times),
         "recording": stats,
         "drain_after_last_request_s": drain_s,

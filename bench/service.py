@@ -25,16 +25,14 @@ import sys
 from pathlib import Path
 
 # Run as a script, this file's folder comes first on sys.path, and its name would shadow the
-# `service` package it benchmarks.
+# `service` package it benchmarks: put the repository root there instead (for bench._common).
 if sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
-    del sys.path[0]
+    sys.path[0] = str(Path(__file__).resolve().parent.parent)
 
 import argparse
-import importlib.metadata
 import json
 import math
 import os
-import platform
 import signal
 import statistics
 import subprocess
@@ -65,6 +63,7 @@ from quadgrasp_client import (
 from quadgrasp_client.protocol import FrameInfo, PlanRequest, parse_reply
 from quadgrasp_client.session import open_session
 
+from bench._common import machine, pct, summary
 from planner_core.scenes import demo_scene
 from service.process import ServiceProcess, free_port, start_service
 
@@ -106,34 +105,6 @@ finally:
     session.close()
     print(f"echo: stopped, serve loop alive={server.is_alive()}", file=sys.stderr, flush=True)
 """
-
-
-def pct(values: list[float], q: float) -> float:
-    """The q-th percentile (0..100) by linear interpolation; NaN for no values."""
-    if not values:
-        return math.nan
-    return float(np.percentile(np.asarray(values), q))
-
-
-def summary(values: list[float]) -> dict[str, float | int]:
-    """p50, p99, mean, min, max (ms) and the count."""
-    if not values:
-        return {
-            "n": 0,
-            "p50_ms": math.nan,
-            "p99_ms": math.nan,
-            "mean_ms": math.nan,
-            "min_ms": math.nan,
-            "max_ms": math.nan,
-        }
-    return {
-        "n": len(values),
-        "p50_ms": pct(values, 50),
-        "p99_ms": pct(values, 99),
-        "mean_ms": statistics.fmean(values),
-        "min_ms": min(values),
-        "max_ms": max(values),
-    }
 
 
 # -- processes ---------------------------------------------------------------------------------
@@ -454,18 +425,6 @@ def local_costs(reply_json: bytes, repeats: int = 200) -> dict[str, float]:
 
 
 # -- report ------------------------------------------------------------------------------------
-
-
-def machine() -> dict[str, Any]:
-    """Where this ran."""
-    return {
-        "python": sys.version.split()[0],
-        "platform": platform.platform(),
-        "cpus": os.cpu_count(),
-        "numpy": np.__version__,
-        "opencv": cv2.__version__,
-        "eclipse_zenoh": importlib.metadata.version("eclipse-zenoh"),
-    }
 
 
 def fmt(x: float) -> str:

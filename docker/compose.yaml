@@ -1,4 +1,5 @@
-# quadgrasp demo cell: a Zenoh router, one grasp service and one camera replaying demo frames.
+# quadgrasp demo cell: a Zenoh router, two grasp service replicas (svc-a, svc-b) sharing the
+# cell's queries, and one camera replaying demo frames.
 #   docker compose -f docker/compose.yaml up --build
 # See docker/README.md.
 name: quadgrasp
@@ -31,9 +32,29 @@ services:
     environment:
       QUADGRASP_CELL: cell0
     # The image's probe expects a peer listening on 127.0.0.1:7447; this service is a client
-    # of zenohd, so ask through the router instead.
+    # of zenohd, so ask through the router instead, and ask this replica (--service-id).
     healthcheck:
-      test: ["CMD-SHELL", "grasp-client health --connect tcp/zenohd:7447 --cell $${QUADGRASP_CELL} --timeout 3"]
+      test: ["CMD-SHELL", "grasp-client health --connect tcp/zenohd:7447 --cell $${QUADGRASP_CELL} --service-id svc-a --timeout 3"]
+      interval: 30s
+      timeout: 10s
+      start_period: 15s
+      retries: 3
+
+  # A second replica of the same cell: its own service_id (service-b.toml), same router.
+  # Clients spread queries over the live replicas (docs/protocol.md, "Discovery").
+  grasp-service-b:
+    build: *quadgrasp-build
+    image: quadgrasp:dev
+    restart: unless-stopped
+    depends_on:
+      - zenohd
+    command: ["--config", "/etc/quadgrasp/service.toml"]
+    volumes:
+      - ./service-b.toml:/etc/quadgrasp/service.toml:ro
+    environment:
+      QUADGRASP_CELL: cell0
+    healthcheck:
+      test: ["CMD-SHELL", "grasp-client health --connect tcp/zenohd:7447 --cell $${QUADGRASP_CELL} --service-id svc-b --timeout 3"]
       interval: 30s
       timeout: 10s
       start_period: 15s

@@ -17,14 +17,22 @@ import time
 from pathlib import Path
 
 import numpy as np
-from quadgrasp_client import CameraPublisher, GraspClient, ServiceError
-
-from planner_core.scenes import demo_scene, make_part, render_scene
-from service.demo import demo_tray
-from service.process import start_service
-from service.replay import summary
+from quadgrasp_client import CameraPublisher, GraspClient, PartSelector, ServiceError
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))  # the tests' table scenes, for the calibrated session
+
+from planner_core.scenes import demo_scene, make_part, render_scene  # noqa: E402
+from service.demo import demo_tray  # noqa: E402
+from service.process import start_service  # noqa: E402
+from service.replay import summary  # noqa: E402
+from tests.service.tabletop import (  # noqa: E402
+    disc_shader,
+    overhead_camera,
+    rectangle_shader,
+    render,
+    union,
+)
 
 
 def _wait_frames(client: GraspClient, count: int) -> None:
@@ -79,12 +87,51 @@ def shapes_session(client: GraspClient, endpoint: str) -> None:
             _plan(client, camera, info.frame_id)
 
 
+# The calibrated cell: a tilted camera with a distorting lens over a bar and a disc (mm).
+CELL_CAMERA = overhead_camera(
+    tilt_rad=(0.18, -0.12), yaw_rad=0.3, dist_coeffs=(-0.22, 0.06, 0.001, -0.001, 0.0),
+    look_at_mm=(110.0, 80.0),
+)  # fmt: skip
+CELL_GRIPPER_MM = {"max_opening_mm": 80.0, "finger_width_mm": 10.0, "finger_thickness_mm": 6.0}
+
+
+def cell_session(client: GraspClient, endpoint: str) -> None:
+    """A calibrated camera: grasps in mm with a gripper in mm, the top 3, part selection by a
+    table point and by an image region, and a selection that matches no part."""
+    scene = union(
+        rectangle_shader((60.0, 55.0), (100.0, 40.0), 0.4), disc_shader((160.0, 105.0), 25.0)
+    )
+    image = render(scene, CELL_CAMERA, supersample=3, blur_sigma_px=0.8, noise_sigma=2.0, seed=5)
+    with CameraPublisher("cam0", connect=[endpoint]) as cam:
+        info = cam.publish(image)
+        _wait_frames(client, 1)
+        _plan(client, "cam0", info.frame_id, gripper=CELL_GRIPPER_MM, top_k=3)
+        _plan(client, "cam0", info.frame_id, gripper=CELL_GRIPPER_MM,
+              part=PartSelector("near_mm", (160.0, 105.0)))  # fmt: skip
+        _plan(client, "cam0", info.frame_id, top_k=2, part=PartSelector("roi_px", (0, 0, 320, 480)))
+        _plan(client, "cam0", info.frame_id, part=PartSelector("roi_px", (0, 0, 4, 4)))
+
+
+def _config(tmp: Path, name: str) -> list[str]:
+    """``--config FILE`` for sessions that need a calibrated camera."""
+    if name != "cell":
+        return []
+    toml = tmp / "service.toml"
+    table = "".join(f"{k} = {json.dumps(v)}\n" for k, v in CELL_CAMERA.to_dict().items())
+    toml.write_text("[cameras.cam0]\n" + table)
+    return ["--config", str(toml)]
+
+
 def make(name: str, session: object) -> Path:
     """Record one session with the real service."""
     out = HERE / f"{name}.mcap"
     with tempfile.TemporaryDirectory() as tmp:
         svc = start_service(
-            "--mcap", str(out), service_id=f"rec-{name}", log_path=Path(tmp) / "service.log"
+            "--mcap",
+            str(out),
+            *_config(Path(tmp), name),
+            service_id=f"rec-{name}",
+            log_path=Path(tmp) / "service.log",
         )
         try:
             with GraspClient(connect=[svc.endpoint], timeout_s=20) as client:
@@ -101,3 +148,4 @@ def make(name: str, session: object) -> Path:
 if __name__ == "__main__":
     make("tray", tray_session)
     make("shapes", shapes_session)
+    make("cell", cell_session)

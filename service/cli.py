@@ -40,7 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--service-id", help="this instance's id (default svc-<host>-<pid>)")
     p.add_argument("--workers", type=int, help="planning threads (default 2)")
     p.add_argument(
-        "--processes", type=int, help="planner processes (default 2; 0 plans in the worker threads)"
+        "--processes", type=int, help="planner processes (default 0: plan in the worker threads)"
     )
     p.add_argument("--queue-depth", type=int, help="queued queries before 'busy' (default 16)")
     p.add_argument("--frames-per-camera", type=int, help="frames kept per camera (default 8)")

@@ -8,6 +8,8 @@ scouting off, cell ``cell0``.
 mode = "peer"                      # or "client" (then set connect to a router)
 listen = ["tcp/127.0.0.1:7447"]
 connect = []
+# [zenoh.tls], [zenoh.auth], [zenoh.access_control]: TLS, users, who may do what
+# (service/security.py, docs/security.md); off by default.
 [service]
 cell = "cell0"
 prefix = "quadgrasp"
@@ -22,23 +24,45 @@ rrd = "out/session.rrd"            # record every plan to Rerun (default: off)
 rerun_connect = "rerun+http://127.0.0.1:9876/proxy"   # and/or stream to a live viewer
 mcap = "out/session.mcap"          # record to MCAP (default: off)
 record_queue_depth = 64            # plans waiting to be recorded before they are dropped
+
+[cameras.cam0]                     # a calibrated camera: replies carry grasps in table mm
+frame = "table"
+table_from_image = [[0.5, 0.0, -160.0], [0.0, -0.5, 120.0], [0.0, 0.0, 1.0]]   # px -> mm
+# or a lens model and the table's pose (see service/calibration.py; grasp-calibrate writes it):
+# camera_matrix = [[800, 0, 319.5], [0, 800, 239.5], [0, 0, 1]]
+# dist_coeffs = [-0.2, 0.05, 0, 0, 0]
+# camera_from_table_rvec = [3.14159, 0, 0]
+# camera_from_table_tvec_mm = [0, 0, 500]
 ```
 """
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import tomllib
-from dataclasses import asdict, dataclass, field, fields
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from quadgrasp_client.errors import ProtocolError
-from quadgrasp_client.protocol import check_name, check_prefix
-from quadgrasp_client.session import Mode
+import zenoh
+from quadgrasp_client.errors import ProtocolError, QuadgraspError
+from quadgrasp_client.protocol import Keys, check_name, check_prefix
+from quadgrasp_client.session import Mode, zenoh_config
 
+from service.calibration import TableMapping
 from service.errors import ConfigError
+from service.security import (
+    AccessControl,
+    AuthSettings,
+    TlsSettings,
+    access_control_from_toml,
+    auth_from_toml,
+    check_security,
+    tls_from_toml,
+)
 
 
 def _default_service_id() -> str:
@@ -54,6 +78,10 @@ class ZenohSettings:
     mode: Mode = "peer"
     listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
     connect: tuple[str, ...] = ()
+    # Security (service/security.py); None: off.
+    tls: TlsSettings | None = None
+    auth: AuthSettings | None = None
+    access_control: AccessControl | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client"):
@@ -68,6 +96,59 @@ class ZenohSettings:
             raise ConfigError("zenoh.connect", "client mode needs at least one endpoint")
         if self.mode == "peer" and not self.listen and not self.connect:
             raise ConfigError("zenoh", "a peer needs a listen or a connect endpoint")
+        for name, cls in (("tls", TlsSettings), ("auth", AuthSettings)):
+            if not isinstance(getattr(self, name), cls | None):
+                raise ConfigError(f"zenoh.{name}", f"must be a {cls.__name__}")
+        if not isinstance(self.access_control, AccessControl | None):
+            raise ConfigError("zenoh.access_control", "must be an AccessControl")
+        check_security(
+            mode=self.mode,
+            listen=self.listen,
+            connect=self.connect,
+            tls=self.tls,
+            auth=self.auth,
+            access_control=self.access_control,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """``mode``, ``listen``, ``connect``, and the security tables that are set (paths
+        and user names, never a password)."""
+        d: dict[str, Any] = {
+            "mode": self.mode,
+            "listen": list(self.listen),
+            "connect": list(self.connect),
+        }
+        for name in ("tls", "auth", "access_control"):
+            value = getattr(self, name)
+            if value is not None:
+                d[name] = value.to_dict()
+        return d
+
+    def zenoh_config(self, keys: Keys) -> zenoh.Config:
+        """The service session's Zenoh config: that of
+        :func:`quadgrasp_client.session.zenoh_config`, plus TLS (then no other protocol),
+        user/password and the access control on the cell of ``keys``, if set. Reads the
+        password file now.
+        """
+        cfg = zenoh_config(mode=self.mode, connect=self.connect, listen=self.listen)
+        if self.tls is not None:
+            cfg.insert_json5("transport/link/tls", json.dumps(self.tls.to_zenoh()))
+            cfg.insert_json5("transport/link/protocols", json.dumps(["tls"]))
+        if self.auth is not None:
+            cfg.insert_json5("transport/auth/usrpwd", json.dumps(self.auth.to_zenoh()))
+        if self.access_control is not None:
+            cfg.insert_json5("access_control", json.dumps(self.access_control.to_zenoh(keys)))
+        return cfg
+
+    def open_session(self, keys: Keys) -> zenoh.Session:
+        """Open the session of :meth:`zenoh_config`; a Zenoh failure becomes QuadgraspError."""
+        try:
+            return zenoh.open(self.zenoh_config(keys))
+        except zenoh.ZError as exc:
+            raise QuadgraspError(
+                f"cannot open the service's zenoh session ({self.mode}, "
+                f"listen={list(self.listen)}, connect={list(self.connect)}): {exc}"
+            ) from exc
 
 
 @dataclass(frozen=True)
@@ -79,8 +160,8 @@ class ServiceConfig:
     prefix: str = "quadgrasp"
     service_id: str = field(default_factory=_default_service_id)
     workers: int = 2
-    # Planner processes: more throughput under many clients (both cores plan), at ~2-3 ms more
-    # latency a query for the frame's trip to the process (bench/service.py); 0 by default.
+    # Planner processes: more throughput under many clients (both cores plan; bench/soak.py),
+    # at ~0.3-0.8 ms more latency a query for the frame's trip to the process; 0 by default.
     processes: int = 0
     queue_depth: int = 16
     frames_per_camera: int = 8
@@ -90,6 +171,8 @@ class ServiceConfig:
     rerun_connect: str | None = None
     mcap: str | None = None
     record_queue_depth: int = 64
+    # Per camera name: its image-to-table mapping. Cameras not listed answer in pixels only.
+    cameras: Mapping[str, TableMapping] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         try:
@@ -117,11 +200,19 @@ class ServiceConfig:
             value = getattr(self, name)
             if value is not None and (not isinstance(value, str) or not value):
                 raise ConfigError(f"service.{name}", f"must be a non-empty string, got {value!r}")
+        for camera, mapping in self.cameras.items():
+            try:
+                check_name("camera", camera)
+            except ProtocolError as exc:
+                raise ConfigError(f"cameras.{camera}", str(exc)) from exc
+            if not isinstance(mapping, TableMapping):
+                raise ConfigError(f"cameras.{camera}", "must be a TableMapping")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict (the health queryable reports it)."""
-        d = asdict(self)
-        d["zenoh"] = {k: list(v) if isinstance(v, tuple) else v for k, v in d["zenoh"].items()}
+        d = asdict(replace(self, cameras={}))
+        d["zenoh"] = self.zenoh.to_dict()
+        d["cameras"] = {name: m.to_dict() for name, m in self.cameras.items()}
         return d
 
     @staticmethod
@@ -129,7 +220,9 @@ class ServiceConfig:
         """Read a TOML file (optional), then apply overrides (None values are ignored).
 
         Overrides use the flat field names, plus ``mode``, ``listen`` and ``connect`` for the
-        ``[zenoh]`` table.
+        ``[zenoh]`` table. Relative paths in ``[zenoh.tls]`` and ``[zenoh.auth]`` are taken
+        from the file's folder (so a config and its certificates move together), and every
+        file they name must be readable now.
         """
         data: dict[str, Any] = {}
         if path is not None:
@@ -137,9 +230,20 @@ class ServiceConfig:
                 data = tomllib.loads(Path(path).read_text())
             except (OSError, tomllib.TOMLDecodeError) as exc:
                 raise ConfigError(str(path), str(exc)) from exc
-        extra = set(data) - {"zenoh", "service"}
+        extra = set(data) - {"zenoh", "service", "cameras"}
         if extra:
-            raise ConfigError(str(path), f"unknown tables {sorted(extra)}; use [zenoh], [service]")
+            raise ConfigError(
+                str(path), f"unknown tables {sorted(extra)}; use [zenoh], [service], [cameras.*]"
+            )
+        cameras_table = data.get("cameras", {})
+        if not isinstance(cameras_table, dict) or not all(
+            isinstance(v, dict) for v in cameras_table.values()
+        ):
+            raise ConfigError("cameras", "must be tables [cameras.NAME] of mapping fields")
+        cameras = {
+            name: TableMapping.from_dict(table, owner=f"cameras.{name}")
+            for name, table in cameras_table.items()
+        }
         z = dict(data.get("zenoh", {}))
         s = dict(data.get("service", {}))
         for key in ("mode", "listen", "connect"):
@@ -149,9 +253,16 @@ class ServiceConfig:
                 overrides.pop(key, None)
         s.update({k: v for k, v in overrides.items() if v is not None})
         znames = {f.name for f in fields(ZenohSettings)}
-        snames = {f.name for f in fields(ServiceConfig)} - {"zenoh"}
+        snames = {f.name for f in fields(ServiceConfig)} - {"zenoh", "cameras"}
         if set(z) - znames:
             raise ConfigError("[zenoh]", f"unknown keys {sorted(set(z) - znames)}")
+        base = Path.cwd() if path is None else Path(path).parent
+        if "tls" in z:
+            z["tls"] = tls_from_toml(z["tls"], base)
+        if "auth" in z:
+            z["auth"] = auth_from_toml(z["auth"], base)
+        if "access_control" in z:
+            z["access_control"] = access_control_from_toml(z["access_control"])
         if set(s) - snames:
             raise ConfigError("[service]", f"unknown keys {sorted(set(s) - snames)}")
         for key in ("listen", "connect"):
@@ -159,4 +270,4 @@ class ServiceConfig:
                 if isinstance(z[key], str):
                     z[key] = [z[key]]
                 z[key] = tuple(z[key])
-        return ServiceConfig(zenoh=ZenohSettings(**z), **s)
+        return ServiceConfig(zenoh=ZenohSettings(**z), cameras=cameras, **s)

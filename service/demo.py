@@ -5,7 +5,8 @@ frame (``service/data/demo_tray.png``) with ``CameraPublisher``, asks ``GraspCli
 grasps, prints them, stops the service with SIGINT, and writes ``out/result.json`` (the reply),
 ``out/grasp.png`` (the overlay, drawn from a local traced plan of the same frame, which must
 give the service's answer bit for bit), ``out/session.rrd`` and ``out/session.mcap`` (the
-service's Rerun and MCAP recordings).
+service's Rerun and MCAP recordings). The demo camera is calibrated (0.5 mm a pixel, looking
+straight down), so the grasps are printed in table millimetres too.
 """
 
 from __future__ import annotations
@@ -26,11 +27,15 @@ from planner_core import Gripper, TraceRecorder, plan_grasp
 from planner_core.overlay import draw_overlay
 from planner_core.result import strip_timing
 from planner_core.scenes import Scene, make_part, render_scene
+from service.calibration import TableMapping
 from service.process import start_service
 from service.summary import summarize
 
 _log = logging.getLogger("service.demo")
 DEMO_FRAME = Path(__file__).parent / "data" / "demo_tray.png"
+# Looking straight down at 0.5 mm a pixel, the table origin under the image's bottom-left
+# pixel (X right, Y up the image).
+DEMO_CAMERA = TableMapping(np.array([[0.5, 0.0, 0.0], [0.0, -0.5, 239.5], [0.0, 0.0, 1.0]]))
 
 
 def demo_tray(*, seed: int = 0) -> Scene:
@@ -53,7 +58,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     rrd = (args.out / "session.rrd").resolve()
     mcap = (args.out / "session.mcap").resolve()
-    svc = start_service("--rrd", str(rrd), "--mcap", str(mcap), service_id="demo", cell="cell0")
+    # The demo camera is calibrated (as grasp-calibrate would write it): replies carry the
+    # grasps in table mm too.
+    toml = (args.out / "demo-service.toml").resolve()
+    toml.write_text(
+        "[cameras.cam0]\n"
+        + "".join(f"{k} = {json.dumps(v)}\n" for k, v in DEMO_CAMERA.to_dict().items())
+    )
+    svc = start_service(
+        "--config", str(toml), "--rrd", str(rrd), "--mcap", str(mcap), service_id="demo",
+        cell="cell0",
+    )  # fmt: skip
     try:
         with (
             GraspClient("cell0", connect=[svc.endpoint], timeout_s=10.0) as client,

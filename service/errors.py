@@ -19,7 +19,9 @@ class ConfigError(GraspServiceError, ValueError):
 class RequestError(GraspServiceError):
     """A request the service refuses: becomes an error reply ``{"code", "message"}``."""
 
-    def __init__(self, code: str, message: str) -> None:
+    def __init__(self, code: str, message: str, *, recorded: bool = False) -> None:
         self.code = code
         self.message = message
+        # True when the refused plan was already queued for recording (with its frame).
+        self.recorded = recorded
         super().__init__(f"{code}: {message}")

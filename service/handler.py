@@ -11,36 +11,37 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
 from quadgrasp_client.errors import ProtocolError
-from quadgrasp_client.protocol import PROTOCOL_VERSION, PlanRequest
+from quadgrasp_client.protocol import PROTOCOL_VERSION, PartSelector, PlanRequest
 
-from planner_core import Gripper, PlannerConfig, PlannerError, plan_grasp
+from planner_core import PlannerConfig, PlannerError, plan_grasp
+from service.calibration import TableMapping
 from service.config import ServiceConfig
 from service.decode import decode_frame
 from service.errors import RequestError
 from service.frames import FrameStore, StoredFrame
+from service.parts import select_part
 from service.sinks.base import BundleSink, PlanBundle, PlanContext, PlanRecorder
+from service.table import GripperSpec, describe_in_table
 
 
-def _planner_settings(req: PlanRequest) -> tuple[Gripper, PlannerConfig]:
+def _planner_settings(
+    req: PlanRequest, mapping: TableMapping | None
+) -> tuple[GripperSpec, PlannerConfig]:
     """The request's gripper and config overrides, validated by the planner's own types."""
+    gripper = GripperSpec.from_request(req.gripper)
+    gripper.for_planner(mapping)  # a gripper in mm on an uncalibrated camera: refused now
+    overrides = dict(req.config)
+    if req.top_k is not None:
+        if "top_k" in overrides:
+            raise RequestError("bad_request", "give top_k once: request.top_k or config.top_k")
+        overrides["top_k"] = req.top_k
     try:
-        return Gripper.from_dict(req.gripper), PlannerConfig.from_dict(req.config)
+        return gripper, PlannerConfig.from_dict(overrides)
     except (PlannerError, TypeError) as exc:
         raise RequestError("bad_request", str(exc)) from exc
-
-
-def select_part(reply: dict[str, Any], index: int) -> None:
-    """Keep only the part with this index (in place)."""
-    parts = [p for p in reply["parts"] if p["index"] == index]
-    if not parts:
-        have = sorted(p["index"] for p in reply["parts"])
-        raise RequestError("bad_request", f"no part with index {index}; parts: {have}")
-    part = parts[0]
-    reply["parts"] = parts
-    reply["grasp"] = part["grasp"]
-    reply["levels"] = part["levels"]
-    reply["status"] = "ok" if part["grasp"] is not None else "no_grasp"
 
 
 @dataclass(frozen=True)
@@ -49,10 +50,33 @@ class PlanJob:
     planner process."""
 
     request: PlanRequest
-    gripper: Gripper
+    gripper: GripperSpec
     config: PlannerConfig
     frame: StoredFrame
     parse_ms: float
+    mapping: TableMapping | None = None
+
+
+def plan_reply(
+    image: NDArray[np.uint8],
+    *,
+    gripper: GripperSpec,
+    config: PlannerConfig,
+    mapping: TableMapping | None,
+    part: PartSelector | None,
+    trace: PlanRecorder | None = None,
+) -> dict[str, Any]:
+    """Plan and build the planner part of a reply: the result dict, in the table frame, the
+    requested part kept. Shared by the service and the replay's verification.
+
+    Raises PlannerError, or RequestError (``part_not_found``, ``bad_request``).
+    """
+    result = plan_grasp(image, gripper=gripper.for_planner(mapping), config=config, trace=trace)
+    reply = result.to_dict()
+    describe_in_table(reply, mapping=mapping, gripper=gripper)
+    if part is not None:
+        select_part(reply, part, mapping=mapping)
+    return reply
 
 
 @dataclass
@@ -65,7 +89,9 @@ class PlanOutcome:
     bundle: PlanBundle | None = None
 
 
-def prepare_plan(payload: bytes | None, attachment: bytes | None, *, store: FrameStore) -> PlanJob:
+def prepare_plan(
+    payload: bytes | None, attachment: bytes | None, *, store: FrameStore, config: ServiceConfig
+) -> PlanJob:
     """Parse and check a plan query and find its frame (cheap: no pixel is touched).
 
     Raises RequestError: ``bad_request``, ``too_large``, ``bad_image``, ``unknown_camera`` or
@@ -76,7 +102,8 @@ def prepare_plan(payload: bytes | None, attachment: bytes | None, *, store: Fram
         req = PlanRequest.from_json(payload)
     except ProtocolError as exc:
         raise RequestError(exc.code, str(exc)) from exc
-    gripper, planner_config = _planner_settings(req)
+    mapping = config.cameras.get(req.camera)
+    gripper, planner_config = _planner_settings(req, mapping)
     if req.image is not None:
         if not attachment:
             raise RequestError(
@@ -86,7 +113,7 @@ def prepare_plan(payload: bytes | None, attachment: bytes | None, *, store: Fram
         frame = StoredFrame(attachment, req.image)
     else:
         frame = store.get(req.camera, req.frame_id)
-    return PlanJob(req, gripper, planner_config, frame, (time.perf_counter() - t0) * 1e3)
+    return PlanJob(req, gripper, planner_config, frame, (time.perf_counter() - t0) * 1e3, mapping)
 
 
 def execute_plan(
@@ -116,12 +143,14 @@ def execute_plan(
                 frame_id=frame.info.frame_id,
                 stamp_ns=frame.info.stamp_ns,
                 image=image,
-                gripper=job.gripper,
+                gripper=job.gripper.px,
                 request_id=req.request_id,
                 service_id=config.service_id,
                 sequence=sequence,
                 config=job.config,
-                part=req.part,
+                part=None if req.part is None else req.part.to_obj(),
+                gripper_mm=dict(job.gripper.mm),
+                calibration=None if job.mapping is None else job.mapping.to_dict(),
                 compressed=(frame.info.encoding, frame.data)
                 if frame.info.encoding in ("png", "jpeg")
                 else None,
@@ -129,20 +158,26 @@ def execute_plan(
         )
     t1 = time.perf_counter()
     try:
-        result = plan_grasp(image, gripper=job.gripper, config=job.config, trace=recorder)
-    except PlannerError as exc:
+        reply = plan_reply(
+            image,
+            gripper=job.gripper,
+            config=job.config,
+            mapping=job.mapping,
+            part=req.part,
+            trace=recorder,
+        )
+    except (PlannerError, RequestError) as exc:
+        error = (
+            (exc.code, exc.message)
+            if isinstance(exc, RequestError)
+            else ("planner_error", str(exc))
+        )
         bundle = None
         if recorder is not None:
-            recorder.bundle.error = ("planner_error", str(exc))
+            recorder.bundle.error = error
             bundle = recorder.bundle
-        return PlanOutcome(None, ("planner_error", str(exc)), bundle)
+        return PlanOutcome(None, error, bundle)
     t2 = time.perf_counter()
-    reply = result.to_dict()
-    if req.part is not None:
-        try:
-            select_part(reply, req.part)
-        except RequestError as exc:
-            return PlanOutcome(None, (exc.code, exc.message))
     reply.update(
         v=PROTOCOL_VERSION,
         request_id=req.request_id,
@@ -163,10 +198,12 @@ def execute_plan(
 
 def finish_plan(outcome: PlanOutcome, *, sinks: BundleSink | None) -> tuple[bytes, dict[str, Any]]:
     """Queue the outcome's bundle for recording; the reply bytes and dict, or RequestError."""
+    recorded = False
     if sinks is not None and outcome.bundle is not None:
         sinks.submit(outcome.bundle)
+        recorded = True
     if outcome.error is not None:
-        raise RequestError(*outcome.error)
+        raise RequestError(*outcome.error, recorded=recorded)
     assert outcome.reply is not None
     return json.dumps(outcome.reply).encode(), outcome.reply
 
@@ -197,6 +234,6 @@ def handle_plan(
         With the wire code: ``bad_request``, ``unknown_camera``, ``frame_not_found``,
         ``bad_image``, ``too_large`` or ``planner_error``.
     """
-    job = prepare_plan(payload, attachment, store=store)
+    job = prepare_plan(payload, attachment, store=store, config=config)
     outcome = execute_plan(job, config=config, record=sinks is not None, sequence=sequence)
     return finish_plan(outcome, sinks=sinks)

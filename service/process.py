@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
 import subprocess
 import sys
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 from quadgrasp_client import GraspClient
+from quadgrasp_client.session import Credentials, TlsClientSettings
 
 
 def free_port() -> int:
@@ -62,13 +65,18 @@ def start_service(
     log_path: Path | None = None,
     timeout_s: float = 60.0,
     router: str | None = None,
+    listen: str | None = None,
+    tls: TlsClientSettings | None = None,
+    credentials: Credentials | None = None,
 ) -> ServiceProcess:
     """Start the service the way a user does, and return once its liveliness token is
-    visible. By default it is a peer listening on a free loopback port; with ``router`` (an
-    endpoint) it is a client of that router, and ``endpoint`` is the router's. Extra ``args``
-    go to ``grasp-service``."""
+    visible. By default it is a peer listening on a free loopback port (or on ``listen``, to
+    restart a service where its clients look for it); with ``router`` (an endpoint) it is a
+    client of that router, and ``endpoint`` is the router's. Extra ``args`` go to
+    ``grasp-service``. ``tls`` and ``credentials`` are those of the client that watches for
+    the token (for a service or router that requires them)."""
     if router is None:
-        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        endpoint = listen or f"tcp/127.0.0.1:{free_port()}"
         where = ["--listen", endpoint]
     else:
         endpoint = router
@@ -107,7 +115,9 @@ def start_service(
             if time.monotonic() > deadline:
                 raise RuntimeError(f"service did not listen on {endpoint}:\n{svc.log()}")
             time.sleep(0.05)
-        with GraspClient(cell, connect=[endpoint], timeout_s=timeout_s) as client:
+        with GraspClient(
+            cell, connect=[endpoint], timeout_s=timeout_s, tls=tls, credentials=credentials
+        ) as client:
             while service_id not in client.services():
                 if proc.poll() is not None:
                     raise RuntimeError(f"service exited with {proc.returncode}:\n{svc.log()}")
@@ -123,7 +133,9 @@ def start_service(
 _ROUTER_SCRIPT = """
 import json, sys
 import zenoh
-c = zenoh.Config()
+c = zenoh.Config.from_file(sys.argv[2]) if sys.argv[2] else zenoh.Config()
+for key, value in json.loads(sys.argv[3]).items():
+    c.insert_json5(key, json.dumps(value))
 c.insert_json5("mode", '"router"')
 c.insert_json5("listen/endpoints", json.dumps([sys.argv[1]]))
 c.insert_json5("scouting/multicast/enabled", "false")
@@ -152,11 +164,23 @@ class RouterProcess:
             return self.proc.wait()
 
 
-def start_router() -> RouterProcess:
-    """Start a router and return once it listens."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+def start_router(
+    endpoint: str | None = None,
+    *,
+    config_file: Path | None = None,
+    overrides: Mapping[str, object] | None = None,
+) -> RouterProcess:
+    """Start a router and return once it listens: on ``endpoint``, by default on a free
+    loopback port (give the old one to restart a router where its clients look for it).
+
+    ``config_file`` (a zenohd JSON5 file) is read first, then ``overrides`` (Zenoh config key
+    -> JSON value, e.g. ``{"transport/link/tls/root_ca_certificate": "/tmp/ca.pem"}``) are
+    applied; mode, listen endpoint and multicast scouting are always set as above."""
+    if endpoint is None:
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+    config = "" if config_file is None else str(config_file)
     proc = subprocess.Popen(
-        [sys.executable, "-c", _ROUTER_SCRIPT, endpoint],
+        [sys.executable, "-c", _ROUTER_SCRIPT, endpoint, config, json.dumps(dict(overrides or {}))],
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
     )

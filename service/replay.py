@@ -31,18 +31,21 @@ from mcap.exceptions import McapError
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 from numpy.typing import NDArray
-from quadgrasp_client.protocol import FrameInfo
+from quadgrasp_client.protocol import FrameInfo, PartSelector
 
-from planner_core import Gripper, PlannerConfig, PlannerError, plan_grasp
+from planner_core import Gripper, PlannerConfig, PlannerError
 from planner_core.result import strip_timing
+from service.calibration import TableMapping
 from service.decode import decode_frame
-from service.handler import select_part
+from service.errors import RequestError
+from service.handler import plan_reply
 from service.sinks.base import PlanContext, PlanRecorder
 from service.sinks.mcap_writer import TOPIC_LOG, TOPIC_REPLY, TOPIC_REQUEST
+from service.table import GripperSpec
 
 _log = logging.getLogger("service.replay")
 # What a replayed reply must reproduce (the rest is context: ids, times, service).
-COMPARED_KEYS = ("status", "grasp", "parts", "levels")
+COMPARED_KEYS = ("status", "grasp", "grasp_in_table", "parts", "levels")
 
 
 @dataclass
@@ -111,18 +114,29 @@ def read_plans(path: Path) -> Iterator[RecordedPlan]:
         yield current
 
 
-def replan(plan: RecordedPlan) -> dict[str, Any]:
-    """Plan the recorded frame and request again; the reply's planner part."""
+def _settings(req: dict[str, Any]) -> tuple[GripperSpec, PlannerConfig, TableMapping | None]:
+    """The recorded request's gripper, planner config and table mapping."""
+    gripper = GripperSpec(Gripper.from_dict(req["gripper"]), dict(req.get("gripper_mm") or {}))
+    calibration = req.get("calibration")
+    mapping = None if calibration is None else TableMapping.from_dict(calibration)
+    return gripper, PlannerConfig.from_dict(req["config"]), mapping
+
+
+def replan(plan: RecordedPlan, *, trace: PlanRecorder | None = None) -> dict[str, Any]:
+    """Plan the recorded frame and request again; the reply's planner part.
+
+    Raises PlannerError or RequestError as the service would have.
+    """
     assert plan.image is not None
-    req = plan.request
-    result = plan_grasp(
+    gripper, config, mapping = _settings(plan.request)
+    return plan_reply(
         plan.image,
-        gripper=Gripper.from_dict(req["gripper"]),
-        config=PlannerConfig.from_dict(req["config"]),
-    ).to_dict()
-    if req.get("part") is not None:
-        select_part(result, req["part"])
-    return result
+        gripper=gripper,
+        config=config,
+        mapping=mapping,
+        part=PartSelector.from_obj(plan.request.get("part")),
+        trace=trace,
+    )
 
 
 def differences(recorded: dict[str, Any], new: dict[str, Any]) -> list[str]:
@@ -149,15 +163,31 @@ def verify(path: Path) -> int:
     checked = skipped = failed = 0
     for i, plan in enumerate(read_plans(path), start=1):
         _progress(i, "verifying")
-        if plan.image is None or plan.reply is None:
-            skipped += 1  # a refused request: nothing was planned
+        if plan.image is None:
+            skipped += 1  # refused before its frame was decoded: nothing was planned
             continue
         rid = plan.request.get("request_id")
+        refused: str | None = None
         try:
             new = replan(plan)
         except PlannerError as exc:
+            refused = f"[planner_error] {exc}"
+        except RequestError as exc:
+            refused = f"[{exc.code}] {exc.message}"
+        if plan.error is not None:
+            # Refused after planning (planner_error, part_not_found, ...): refused again, with
+            # the same code.
+            checked += 1
+            if refused is None or refused.split("]")[0] != plan.error.split("]")[0]:
+                failed += 1
+                print(f"request {rid} (#{i}): recorded {plan.error!r}, replayed {refused!r}")
+            continue
+        if plan.reply is None:
+            skipped += 1
+            continue
+        if refused is not None:
             failed += 1
-            print(f"request {rid} (#{i}): the planner now refuses it: {exc}")
+            print(f"request {rid} (#{i}): the planner now refuses it: {refused}")
             continue
         diff = differences(plan.reply, new)
         checked += 1
@@ -190,7 +220,7 @@ def summary(path: Path) -> dict[str, Any]:
                 "error": plan.error,
                 "reply": None
                 if plan.reply is None
-                else strip_timing({k: plan.reply.get(k) for k in COMPARED_KEYS}),
+                else strip_timing({k: plan.reply[k] for k in COMPARED_KEYS if k in plan.reply}),
             }
         )
     return {
@@ -212,24 +242,29 @@ def to_rrd(path: Path, out: Path) -> int:
         for i, plan in enumerate(read_plans(path)):
             _progress(i + 1, "converting")
             req = plan.request
+            gripper, config, _ = _settings(req)
             ctx = PlanContext(
                 camera=req.get("camera", "camera"),
                 frame_id=int(req.get("frame_id", 0)),
                 stamp_ns=int(req.get("stamp_ns", 0)),
                 image=plan.image,
-                gripper=Gripper.from_dict(req["gripper"]),
+                gripper=gripper.px,
                 request_id=req.get("request_id"),
                 service_id=req.get("service_id"),
                 sequence=i,
-                config=PlannerConfig.from_dict(req["config"]),
+                config=config,
                 part=req.get("part"),
+                gripper_mm=dict(gripper.mm),
+                calibration=req.get("calibration"),
             )
             rec = PlanRecorder(ctx)
             if plan.image is not None:
                 try:
-                    plan_grasp(plan.image, gripper=ctx.gripper, config=ctx.config, trace=rec)
+                    replan(plan, trace=rec)
                 except PlannerError as exc:
                     rec.bundle.error = ("planner_error", str(exc))
+                except RequestError as exc:
+                    rec.bundle.error = (exc.code, exc.message)
             if plan.error is not None:
                 rec.bundle.error = ("recorded", plan.error)
             rec.bundle.reply = plan.reply

@@ -22,13 +22,12 @@ import cv2
 import zenoh
 from quadgrasp_client.errors import ProtocolError
 from quadgrasp_client.protocol import PROTOCOL_VERSION, FrameInfo, Keys, error_payload
-from quadgrasp_client.session import open_session
 
 from service.config import ServiceConfig
 from service.errors import RequestError
 from service.frames import FrameStore, StoredFrame
 from service.handler import finish_plan, handle_plan, prepare_plan
-from service.planning import PlannerPool
+from service.planning import PlannerPool, warm_up
 from service.sinks.base import BundleSink, PlanBundle, PlanContext, RecordingLogHandler
 from service.sinks.open import open_sinks
 
@@ -116,6 +115,7 @@ class GraspService:
         self.sinks: BundleSink | None = None
         self.planners: PlannerPool | None = None
         self._sequence = itertools.count()
+        self._workers = config.workers
 
     # -- lifecycle -------------------------------------------------------------------------
 
@@ -128,13 +128,13 @@ class GraspService:
         cv2.setNumThreads(1)
         self.sinks = open_sinks(cfg)
         self.planners = PlannerPool(cfg.processes) if cfg.processes > 0 else None
+        if self.planners is None:
+            warm_up()  # the first query should not pay the planner's first-call costs
         self._log_handler = None
         if self.sinks is not None:
             self._log_handler = RecordingLogHandler(self.sinks, cfg.service_id)
             logging.getLogger("service").addHandler(self._log_handler)
-        self._session = session = open_session(
-            mode=cfg.zenoh.mode, connect=cfg.zenoh.connect, listen=cfg.zenoh.listen
-        )
+        self._session = session = cfg.zenoh.open_session(self.keys)
         self._plan_queryable = session.declare_queryable(
             self.keys.plan(cfg.service_id), zenoh.handlers.FifoChannel(4 * cfg.queue_depth)
         )
@@ -145,22 +145,28 @@ class GraspService:
         ]
         self._results = session.declare_publisher(self.keys.result)
         self._threads = [threading.Thread(target=self._dispatch, name="plan-dispatch", daemon=True)]
+        # With planner processes, enough threads to keep each one's jobs in flight.
+        self._workers = (
+            cfg.workers if self.planners is None else max(cfg.workers, self.planners.capacity)
+        )
         self._threads += [
             threading.Thread(target=self._work, name=f"plan-worker-{i}", daemon=True)
-            for i in range(cfg.workers)
+            for i in range(self._workers)
         ]
         for t in self._threads:
             t.start()
         # The token goes last: a client that sees it can query at once.
         self._token = session.liveliness().declare_token(self.keys.service(cfg.service_id))
         _log.info(
-            "started service_id=%s cell=%s mode=%s listen=%s connect=%s workers=%d queue_depth=%d",
+            "started service_id=%s cell=%s mode=%s listen=%s connect=%s workers=%d "
+            "processes=%d queue_depth=%d",
             cfg.service_id,
             cfg.cell,
             cfg.zenoh.mode,
             ",".join(cfg.zenoh.listen),
             ",".join(cfg.zenoh.connect),
-            cfg.workers,
+            self._workers,
+            cfg.processes,
             cfg.queue_depth,
         )
 
@@ -253,7 +259,7 @@ class GraspService:
         except Exception:
             _log.exception("plan dispatcher failed")
         finally:
-            for _ in range(self.config.workers):
+            for _ in range(self._workers):
                 self._jobs.put(None)
 
     def _work(self) -> None:
@@ -264,7 +270,7 @@ class GraspService:
                 reply, body = self._plan(job, sequence)
             except RequestError as exc:
                 self._reply_error(job, exc.code, exc.message)
-                if self.sinks is not None and exc.code != "planner_error":
+                if self.sinks is not None and not exc.recorded:
                     self.sinks.submit(
                         PlanBundle(
                             PlanContext.without_frame(
@@ -294,7 +300,7 @@ class GraspService:
                 sinks=self.sinks,
                 sequence=sequence,
             )
-        plan_job = prepare_plan(job.payload, job.attachment, store=self.store)
+        plan_job = prepare_plan(job.payload, job.attachment, store=self.store, config=self.config)
         outcome = self.planners.run(
             plan_job, config=self.config, record=self.sinks is not None, sequence=sequence
         )

@@ -28,4 +28,15 @@ def summarize(result: dict[str, Any]) -> str:
             f"angle={math.degrees(g['angle_rad']):.1f}deg cost={g['cost']:.3f} "
             f"level={g['level']}"
         )
+        t = part.get("grasp_in_table")
+        if t is not None:
+            lines.append(
+                f"      in {t['frame']}: center=({t['center_mm'][0]:.1f}, {t['center_mm'][1]:.1f})"
+                f" mm width={t['width_mm']:.1f}mm angle={math.degrees(t['angle_rad']):.1f}deg"
+            )
+        extra = len(part.get("grasps", [])) - 1
+        if extra > 0:
+            lines.append(f"      and {extra} alternative grasp(s)")
+    if result.get("calibrated") is False:
+        lines.append("  (camera not calibrated: pixels only)")
     return "\n".join(lines)

@@ -46,9 +46,14 @@ class PlanContext:
     service_id: str | None = None
     sequence: int = 0
     config: PlannerConfig = field(default_factory=PlannerConfig)
-    part: int | None = None
+    # request.part in its wire form (an index, or {kind: [numbers]}).
+    part: int | dict[str, list[float]] | None = None
     # ("png" | "jpeg", bytes) when the frame arrived compressed: recorded as it came.
     compressed: tuple[str, bytes] | None = None
+    # Gripper sizes the request gave in mm (they replace gripper's px sizes per part).
+    gripper_mm: dict[str, float] = field(default_factory=dict)
+    # The camera's table mapping (TableMapping.to_dict()), None when uncalibrated.
+    calibration: dict[str, Any] | None = None
 
     @staticmethod
     def without_frame(

@@ -169,7 +169,22 @@ JSON_SCHEMAS: dict[str, dict[str, Any]] = {
                 "description": "The PlannerConfig in force (all fields), so a replay can plan "
                 "again exactly.",
             },
-            "part": {"type": ["integer", "null"], "description": "The part asked for, if any."},
+            "part": {
+                "type": ["integer", "object", "null"],
+                "description": "request.part as sent: an index, or {kind: [numbers]} "
+                "(near_px, near_mm, roi_px, roi_mm); null for every part.",
+            },
+            "gripper_mm": {
+                "type": "object",
+                "description": "Gripper sizes the request gave in mm: each replaces its _px "
+                "size, scaled by the calibration's px/mm at each part's centroid.",
+                "additionalProperties": {"type": "number"},
+            },
+            "calibration": {
+                "type": ["object", "null"],
+                "description": "The camera's table mapping (the [cameras.NAME] TOML table's "
+                "fields); null when the camera is not calibrated.",
+            },
         },
         "required": ["camera", "frame_id", "stamp_ns", "gripper", "config"],
     },
@@ -777,6 +792,8 @@ class McapWriter:
             "gripper": {fl.name: getattr(ctx.gripper, fl.name) for fl in fields(ctx.gripper)},
             "config": ctx.config.to_dict(),
             "part": ctx.part,
+            "gripper_mm": ctx.gripper_mm,
+            "calibration": ctx.calibration,
         }
 
     def close(self) -> None:

@@ -112,6 +112,28 @@ def test_cli_publish_plan_and_health(service: ServiceProcess, tmp_path: Path) ->
     )
     assert text.returncode == 0, text.stderr
     assert text.stdout.startswith("status: ok")
+    ranked = subprocess.run(
+        [*base, "plan", "--camera", "cam0", *common, "--image", str(png), "--json",
+         "--top-k", "3", "--near-px", "320", "240", "--gripper", "max_opening_px=200"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )  # fmt: skip
+    assert ranked.returncode == 0, ranked.stderr
+    body = json.loads(ranked.stdout)
+    assert len(body["parts"]) == 1
+    assert len(body["parts"][0]["grasps"]) == 3
+    nowhere = subprocess.run(
+        [*base, "plan", "--camera", "cam0", *common, "--image", str(png),
+         "--roi-px", "0", "0", "5", "5"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )  # fmt: skip
+    assert nowhere.returncode == 3
+    assert "part_not_found" in nowhere.stderr
     bad = subprocess.run(
         [*base, "plan", "--camera", "nocam", *common],
         capture_output=True,

@@ -1,12 +1,21 @@
-"""docker/: the compose file, service.toml, zenohd.json5 and the Dockerfile are wired together.
+"""docker/: the compose files, the service TOMLs, the zenohd configs and the Dockerfile are
+wired together.
 
-Static checks only; nothing here needs a Docker engine.
+Static checks only; nothing here needs a Docker engine. The secured cell (docker/secure/) is
+checked with the files its make-certs.sh makes (which needs the openssl command): every
+service TOML must pass the service's own config check, and that check reads the certificate
+and password files, so the test runs the script and lays its output out where the compose
+file mounts it, under a temporary folder (relative paths in a TOML are taken from its own
+folder, so nothing is rewritten).
 """
 
 from __future__ import annotations
 
+import json
 import re
 import shlex
+import shutil
+import subprocess
 import tomllib
 from functools import cache
 from pathlib import Path
@@ -15,9 +24,27 @@ from typing import Any
 import pytest
 import yaml
 import zenoh
+from quadgrasp_client.cli import build_parser
+from quadgrasp_client.protocol import Keys
+from quadgrasp_client.session import Credentials, TlsClientSettings
+
+from service.config import ServiceConfig
+from service.security import AccessControl, AclGrant, read_dictionary
 
 ROOT = Path(__file__).resolve().parents[2]
 DOCKER = ROOT / "docker"
+SECURE = DOCKER / "secure"
+REPLICAS = {"grasp-service": "svc-a", "grasp-service-b": "svc-b"}
+SERVICE_TOMLS = {"grasp-service": "service.toml", "grasp-service-b": "service-b.toml"}
+SECURE_REPLICAS = {"grasp-service-a": "svc-a", "grasp-service-b": "svc-b"}
+# The grants whose expansion docker/secure/zenohd.json5's access_control is (docker/README.md).
+SECURE_GRANTS = AccessControl(
+    grants=(
+        AclGrant("services", ("serve", "health"), usernames=("svc-a", "svc-b")),
+        AclGrant("cameras", ("publish_frames",), usernames=("cam0",), cameras=("cam0",)),
+        AclGrant("controllers", ("plan", "health", "results"), usernames=("ctl0",)),
+    )
+)
 CONTAINER_CONFIG = "/etc/quadgrasp/service.toml"
 CAMERA_COMMAND = [
     "publish", "/data/demo", "--camera", "cam0", "--fps", "10",
@@ -37,31 +64,31 @@ SERVICE_TOML_KEYS: dict[str, dict[str, type]] = {
 
 
 @cache
-def compose() -> dict[str, Any]:
-    """docker/compose.yaml, parsed (anchors resolved)."""
-    loaded: dict[str, Any] = yaml.safe_load((DOCKER / "compose.yaml").read_text("utf-8"))
+def compose(folder: Path = DOCKER) -> dict[str, Any]:
+    """``folder``/compose.yaml, parsed (anchors resolved)."""
+    loaded: dict[str, Any] = yaml.safe_load((folder / "compose.yaml").read_text("utf-8"))
     return loaded
 
 
-def service(name: str) -> dict[str, Any]:
-    """One service of the compose file."""
-    services: dict[str, Any] = compose()["services"]
+def service(name: str, folder: Path = DOCKER) -> dict[str, Any]:
+    """One service of a compose file."""
+    services: dict[str, Any] = compose(folder)["services"]
     return dict(services[name])
 
 
-def mounts(svc: dict[str, Any]) -> dict[str, Path]:
-    """Container path -> host path (resolved against docker/) of a service's bind mounts."""
+def mounts(svc: dict[str, Any], folder: Path = DOCKER) -> dict[str, Path]:
+    """Container path -> host path (resolved against ``folder``) of a service's bind mounts."""
     out: dict[str, Path] = {}
     for volume in svc.get("volumes", []):
         source, target, *_ = volume.split(":")
-        out[target] = (DOCKER / source).resolve()
+        out[target] = (folder / source).resolve()
     return out
 
 
 @cache
-def service_toml() -> dict[str, Any]:
-    """docker/service.toml, parsed."""
-    return tomllib.loads((DOCKER / "service.toml").read_text("utf-8"))
+def service_toml(name: str = "service.toml") -> dict[str, Any]:
+    """docker/service.toml (or another TOML of docker/), parsed."""
+    return tomllib.loads((DOCKER / name).read_text("utf-8"))
 
 
 @cache
@@ -84,9 +111,9 @@ def instructions(keyword: str) -> list[str]:
     return [args for kw, args in dockerfile() if kw == keyword]
 
 
-def test_compose_has_the_three_services() -> None:
-    """zenohd, grasp-service and camera, nothing else."""
-    assert set(compose()["services"]) == {"zenohd", "grasp-service", "camera"}
+def test_compose_has_the_four_services() -> None:
+    """zenohd, two grasp-service replicas and camera, nothing else."""
+    assert set(compose()["services"]) == {"zenohd", "camera", *REPLICAS}
 
 
 def test_zenohd_service() -> None:
@@ -108,7 +135,7 @@ def test_zenohd_config_is_valid_router_config() -> None:
     assert config.get_json("scouting/multicast/enabled") == "false"
 
 
-@pytest.mark.parametrize("name", ["grasp-service", "camera"])
+@pytest.mark.parametrize("name", [*REPLICAS, "camera"])
 def test_project_image_is_built_from_the_dockerfile(name: str) -> None:
     """Both project services build docker/Dockerfile from the repository root."""
     build = service(name)["build"]
@@ -119,18 +146,32 @@ def test_project_image_is_built_from_the_dockerfile(name: str) -> None:
     assert "zenohd" in service(name)["depends_on"]
 
 
-def test_grasp_service_runs_with_the_mounted_config() -> None:
-    """grasp-service reads /etc/quadgrasp/service.toml, mounted from docker/service.toml."""
-    svc = service("grasp-service")
+@pytest.mark.parametrize("name", REPLICAS)
+def test_grasp_service_runs_with_the_mounted_config(name: str) -> None:
+    """Each replica reads /etc/quadgrasp/service.toml, mounted from its own TOML, and its
+    health check asks that replica (its service_id) through the router."""
+    svc = service(name)
     assert svc["command"] == ["--config", CONTAINER_CONFIG]
     assert "entrypoint" not in svc  # the image's: grasp-service
     host = mounts(svc)[CONTAINER_CONFIG]
-    assert host == DOCKER / "service.toml"
+    assert host == DOCKER / SERVICE_TOMLS[name]
     assert host.is_file()
-    assert svc["environment"]["QUADGRASP_CELL"] == service_toml()["service"]["cell"]
+    toml = service_toml(SERVICE_TOMLS[name])
+    assert toml["service"]["service_id"] == REPLICAS[name]
+    assert svc["environment"]["QUADGRASP_CELL"] == toml["service"]["cell"]
     check = svc["healthcheck"]["test"]
     assert check[0] == "CMD-SHELL"
-    assert shlex.split(check[1])[:4] == ["grasp-client", "health", "--connect", "tcp/zenohd:7447"]
+    argv = shlex.split(check[1])
+    assert argv[:4] == ["grasp-client", "health", "--connect", "tcp/zenohd:7447"]
+    assert argv[argv.index("--service-id") + 1] == REPLICAS[name]
+
+
+def test_replicas_differ_only_in_their_service_id() -> None:
+    """service-b.toml is service.toml with another service_id (same cell, same router)."""
+    a, b = service_toml("service.toml"), service_toml("service-b.toml")
+    assert a["zenoh"] == b["zenoh"]
+    assert {**a["service"], "service_id": None} == {**b["service"], "service_id": None}
+    assert a["service"]["service_id"] != b["service"]["service_id"]
 
 
 def test_camera_publishes_demo_frames() -> None:
@@ -143,9 +184,10 @@ def test_camera_publishes_demo_frames() -> None:
     assert cell == service_toml()["service"]["cell"]
 
 
-def test_service_toml_has_exactly_the_documented_keys() -> None:
+@pytest.mark.parametrize("name", SERVICE_TOMLS.values())
+def test_service_toml_has_exactly_the_documented_keys(name: str) -> None:
     """Two sections, exactly these keys, of these types."""
-    config = service_toml()
+    config = service_toml(name)
     assert set(config) == set(SERVICE_TOML_KEYS)
     for section, keys in SERVICE_TOML_KEYS.items():
         assert set(config[section]) == set(keys), section
@@ -164,14 +206,13 @@ def test_service_toml_values_fit_the_compose_cell() -> None:
         assert svc[key] >= 1, key
 
 
-def test_service_toml_loads_with_the_service_config() -> None:
-    """The service's own loader accepts docker/service.toml as it is."""
-    from service.config import ServiceConfig
-
-    config = ServiceConfig.load(DOCKER / "service.toml")
+@pytest.mark.parametrize("name", SERVICE_TOMLS.values())
+def test_service_toml_loads_with_the_service_config(name: str) -> None:
+    """The service's own loader accepts each mounted TOML as it is."""
+    config = ServiceConfig.load(DOCKER / name)
     assert config.zenoh.mode == "client"
     assert config.zenoh.connect == ("tcp/zenohd:7447",)
-    assert config.service_id == service_toml()["service"]["service_id"]
+    assert config.service_id == service_toml(name)["service"]["service_id"]
 
 
 def test_dockerfile() -> None:
@@ -202,3 +243,153 @@ def test_readme_documents_the_run() -> None:
     text = (DOCKER / "README.md").read_text("utf-8")
     assert "docker compose -f docker/compose.yaml up" in text
     assert "test_docker_files.py" in text
+
+
+# -- docker/secure: TLS, logins, access control --------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def secure_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A stand-in for the containers' file systems: make-certs.sh's output and the secure
+    cell's files copied to where compose.yaml mounts them, one folder per service."""
+    if shutil.which("openssl") is None:
+        pytest.skip("make-certs.sh needs the openssl command; not installed")
+    tmp = tmp_path_factory.mktemp("secure")
+    certs = tmp / "certs"
+    subprocess.run(
+        ["sh", str(SECURE / "make-certs.sh"), str(certs)],
+        check=True,
+        capture_output=True,
+        timeout=60,
+    )
+    for name, svc in compose(SECURE)["services"].items():
+        for volume in svc.get("volumes", []):
+            source, target, *_ = volume.split(":")
+            rel = Path(source)
+            host = certs / rel.relative_to("certs") if rel.parts[0] == "certs" else SECURE / rel
+            dest = tmp / name / target.lstrip("/")
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            if host.is_dir():
+                shutil.copytree(host, dest)
+            else:
+                shutil.copy(host, dest)
+    return tmp
+
+
+def test_secure_compose_services() -> None:
+    """The router, two replicas and a camera; certificates only from ./certs, read-only."""
+    services = compose(SECURE)["services"]
+    assert set(services) == {"zenohd", "camera", *SECURE_REPLICAS}
+    assert services["zenohd"]["image"] == service("zenohd")["image"]
+    for name, svc in services.items():
+        for volume in svc.get("volumes", []):
+            source, _target, mode = volume.split(":")
+            assert mode == "ro", volume
+            assert source.startswith("./"), volume
+            assert (SECURE / source).exists() or source.startswith("./certs/"), volume
+        if name != "zenohd":
+            build = svc["build"]
+            assert (SECURE / build["context"]).resolve() == ROOT
+            assert (ROOT / build["dockerfile"]).resolve() == DOCKER / "Dockerfile"
+    assert "certs/" in (SECURE / ".gitignore").read_text().splitlines()
+
+
+def test_secure_zenohd_config_is_valid_and_tls_only() -> None:
+    """zenohd.json5 parses as a Zenoh config: a router on tls/ only, logins required."""
+    config = zenoh.Config.from_file(str(SECURE / "zenohd.json5"))
+    assert config.get_json("mode") == '"router"'
+    assert json.loads(config.get_json("listen/endpoints")) == ["tls/0.0.0.0:7447"]
+    assert json.loads(config.get_json("transport/link/protocols")) == ["tls"]
+    assert config.get_json("scouting/multicast/enabled") == "false"
+    assert json.loads(config.get_json("transport/auth/usrpwd/dictionary_file")).startswith(
+        "/etc/zenoh/certs/"
+    )
+
+
+def test_secure_zenohd_acl_is_the_expansion_of_the_documented_grants() -> None:
+    """access_control is exactly service/security.py's expansion of SECURE_GRANTS for cell0
+    (so docs/security.md's table says what the router allows), and docker/README.md names
+    the grants."""
+    config = zenoh.Config.from_file(str(SECURE / "zenohd.json5"))
+    acl = json.loads(config.get_json("access_control"))
+    for part in ("rules", "subjects", "policies"):  # Zenoh fills in the fields left out
+        acl[part] = [{k: v for k, v in item.items() if v is not None} for item in acl[part]]
+    expected = SECURE_GRANTS.to_zenoh(Keys("cell0"))
+    assert acl["enabled"] is True
+    assert acl["default_permission"] == "deny"
+    assert acl["subjects"] == expected["subjects"]
+    assert acl["policies"] == expected["policies"]
+    by_id = {r["id"]: r for r in expected["rules"]}
+    assert {r["id"] for r in acl["rules"]} == set(by_id)
+    for rule in acl["rules"]:
+        assert rule == by_id[rule["id"]]
+    readme = (DOCKER / "README.md").read_text("utf-8")
+    for grant in SECURE_GRANTS.grants:
+        assert f"`{grant.id}`" in readme, grant.id
+
+
+@pytest.mark.parametrize("name", SECURE_REPLICAS)
+def test_secure_service_tomls_pass_the_config_check(name: str, secure_root: Path) -> None:
+    """Each replica's TOML, where the container sees it, with the files make-certs.sh made,
+    passes ServiceConfig.load (which reads the CA and the password file), and its login is
+    in the router's dictionary."""
+    svc = service(name, SECURE)
+    assert svc["command"] == ["--config", CONTAINER_CONFIG]
+    config = ServiceConfig.load(secure_root / name / CONTAINER_CONFIG.lstrip("/"))
+    assert config.service_id == SECURE_REPLICAS[name]
+    assert config.zenoh.connect == ("tls/zenohd:7447",)
+    assert config.zenoh.tls is not None
+    assert config.zenoh.auth is not None
+    creds = config.zenoh.auth.credentials()
+    assert creds is not None
+    assert creds.user == config.service_id
+    users = read_dictionary("users", secure_root / "zenohd" / "etc/zenoh/certs/users.txt")
+    assert users[creds.user] == creds.password
+    config.zenoh.zenoh_config(Keys(config.cell, config.prefix))  # the session's config builds
+
+
+def _client_argv(svc: dict[str, Any]) -> list[str]:
+    """The grasp-client arguments of a service: the camera's command, a replica's probe."""
+    if svc.get("entrypoint") == ["grasp-client"]:
+        return list(svc["command"])
+    argv = shlex.split(svc["healthcheck"]["test"][1].replace("$${QUADGRASP_CELL}", "cell0"))
+    assert argv[0] == "grasp-client"
+    return argv[1:]
+
+
+@pytest.mark.parametrize("name", ["camera", *SECURE_REPLICAS])
+def test_secure_clients_have_what_they_log_in_with(name: str, secure_root: Path) -> None:
+    """The camera's grasp-client and each replica's health probe connect over TLS with a
+    CA file and password file that exist in their container, and a login the router knows."""
+    args = build_parser().parse_args(_client_argv(service(name, SECURE)))
+    assert args.connect == ["tls/zenohd:7447"]
+    inside = secure_root / name
+    TlsClientSettings(inside / str(args.tls_root_ca).lstrip("/"))
+    creds = Credentials.from_file(args.user, inside / str(args.password_file).lstrip("/"))
+    users = read_dictionary("users", secure_root / "zenohd" / "etc/zenoh/certs/users.txt")
+    assert users[creds.user] == creds.password
+    grants = {g.id: g for g in SECURE_GRANTS.grants}
+    needed = "publish_frames" if args.command == "publish" else "health"
+    assert any(creds.user in g.usernames and needed in g.allow for g in grants.values())
+
+
+def test_secure_zenohd_files_exist_where_it_reads_them(secure_root: Path) -> None:
+    """Every file zenohd.json5 names is in the router's mounted certs folder."""
+    config = zenoh.Config.from_file(str(SECURE / "zenohd.json5"))
+    inside = secure_root / "zenohd"
+    for key in (
+        "transport/link/tls/listen_certificate",
+        "transport/link/tls/listen_private_key",
+        "transport/auth/usrpwd/dictionary_file",
+    ):
+        path = json.loads(config.get_json(key))
+        assert (inside / path.lstrip("/")).is_file(), key
+
+
+def test_secure_readme_documents_the_certificates() -> None:
+    """docker/README.md says how to make the certificates and start the secured cell."""
+    text = (DOCKER / "README.md").read_text("utf-8")
+    assert "sh docker/secure/make-certs.sh" in text
+    assert "docker compose -f docker/secure/compose.yaml up" in text
+    assert "openssl req -x509" in text
+    assert "docs/security.md" in text

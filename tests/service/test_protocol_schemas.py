@@ -36,6 +36,7 @@ from quadgrasp_client.errors import ProtocolError  # noqa: E402
 from quadgrasp_client.protocol import (  # noqa: E402
     ENCODINGS,
     ERROR_CODES,
+    GRIPPER_MM_FIELDS,
     MAX_INT,
     MAX_NAME_LENGTH,
     MAX_REQUEST_BYTES,
@@ -48,6 +49,8 @@ from quadgrasp_client.protocol import (  # noqa: E402
 
 import planner_core  # noqa: E402
 from planner_core import scenes  # noqa: E402
+from service.calibration import TableMapping  # noqa: E402
+from service.table import GripperSpec, describe_in_table  # noqa: E402
 
 NAMES = ("frame_attachment", "plan_request", "plan_reply", "error_reply", "health_reply")
 STAMP = 1_767_225_600_000_000_000
@@ -112,9 +115,12 @@ def encode(obj: Any) -> bytes:
     return json.dumps(obj, separators=(",", ":")).encode()
 
 
-def reply_of(result: planner_core.PlanResult, **extra: Any) -> dict[str, Any]:
+def reply_of(
+    result: planner_core.PlanResult, *, mapping: TableMapping | None = None, **extra: Any
+) -> dict[str, Any]:
     """A plan reply as the service builds it: the result dict plus the request's context."""
     reply = result.to_dict()
+    describe_in_table(reply, mapping=mapping, gripper=GripperSpec(planner_core.Gripper()))
     reply.update(
         {
             "v": PROTOCOL_VERSION,
@@ -232,6 +238,15 @@ def test_real_plan_reply_validates() -> None:
     assert_valid("plan_reply", reply)
     assert_valid("plan_reply", strict_loads(json.dumps(reply)))
     assert_valid("plan_reply", reply_of(result, request_id=None, extra_field={"x": 1}))
+    # A calibrated camera's reply: grasps in table mm beside the pixels.
+    mm = TableMapping(np.array([[0.5, 0.0, -160.0], [0.0, -0.5, 120.0], [0.0, 0.0, 1.0]]))
+    calibrated = reply_of(result, mapping=mm)
+    assert calibrated["calibrated"] is True
+    assert calibrated["grasp_in_table"]["width_mm"] == pytest.approx(
+        calibrated["grasp"]["width_px"] / 2
+    )
+    assert_valid("plan_reply", calibrated)
+    assert not validator("plan_reply").is_valid(reply_of(result, mapping=mm, gripper_units="in"))
 
 
 def test_no_part_and_no_grasp_replies_validate() -> None:
@@ -333,6 +348,11 @@ def test_override_fields_match_planner(key: str, cls: type) -> None:
     """The override objects list exactly the planner's fields, with its defaults."""
     props = schema("plan_request")["properties"][key]["properties"]
     defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+    if key == "gripper":
+        # The sizes may also be given in mm (no defaults: px is the default unit).
+        assert {k: props.pop(k).get("default") for k in GRIPPER_MM_FIELDS} == dict.fromkeys(
+            GRIPPER_MM_FIELDS
+        )
     assert set(props) == set(defaults)
     assert {name: p["default"] for name, p in props.items()} == defaults
     cls(**{name: p["default"] for name, p in props.items()})  # the defaults are valid

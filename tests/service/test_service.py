@@ -23,6 +23,7 @@ from quadgrasp_client import (
     CameraPublisher,
     FrameNotFound,
     GraspClient,
+    PartNotFound,
     PlannerFailed,
     TooLarge,
     UnknownCamera,
@@ -89,7 +90,7 @@ def test_query_carrying_its_own_image_and_part_selection(
         raw = client.plan("anycam", image=img)
         from_png = client.plan("anycam", image=png)
         second = client.plan("anycam", image=img, part=1)
-        with pytest.raises(BadRequest, match="no part with index 5"):
+        with pytest.raises(PartNotFound, match=r"no part matches request\.part 5"):
             client.plan("anycam", image=img, part=5)
         narrow = client.plan("anycam", image=img, gripper={"max_opening_px": 60})
     assert len(raw.parts) == 2

@@ -14,6 +14,7 @@ from quadgrasp_client.errors import (
     FrameNotFound,
     GraspTimeout,
     InternalError,
+    PartNotFound,
     PlannerFailed,
     ProtocolError,
     QuadgraspError,
@@ -22,9 +23,10 @@ from quadgrasp_client.errors import (
     TooLarge,
     UnknownCamera,
 )
-from quadgrasp_client.protocol import FrameInfo, Keys, PlanRequest
+from quadgrasp_client.protocol import FrameInfo, Keys, PartSelector, PlanRequest
 from quadgrasp_client.publisher import CameraPublisher
-from quadgrasp_client.results import Grasp, PartResult, PlanReply
+from quadgrasp_client.results import Grasp, GraspInTable, PartResult, PlanReply
+from quadgrasp_client.session import Credentials, SessionConfigError, TlsClientSettings
 
 __all__ = [
     "AsyncGraspClient",
@@ -32,14 +34,18 @@ __all__ = [
     "BadRequest",
     "Busy",
     "CameraPublisher",
+    "Credentials",
     "FrameInfo",
     "FrameNotFound",
     "Grasp",
     "GraspClient",
+    "GraspInTable",
     "GraspTimeout",
     "InternalError",
     "Keys",
+    "PartNotFound",
     "PartResult",
+    "PartSelector",
     "PlanReply",
     "PlanRequest",
     "PlannerFailed",
@@ -47,6 +53,8 @@ __all__ = [
     "QuadgraspError",
     "ServiceError",
     "ServiceUnavailable",
+    "SessionConfigError",
+    "TlsClientSettings",
     "TooLarge",
     "UnknownCamera",
 ]

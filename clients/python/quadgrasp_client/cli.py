@@ -1,10 +1,14 @@
 """``grasp-client``: plan, publish camera frames, or check a service's health.
 
-    grasp-client plan --camera cam0 [--image FILE] [--frame-id N] [--part N] [--json]
+    grasp-client plan --camera cam0 [--image FILE] [--frame-id N] [--top-k K]
+                      [--part N | --near-px X Y | --near-mm X Y | --roi-px X Y W H |
+                       --roi-mm X0 Y0 X1 Y1] [--gripper NAME=VALUE ...] [--json]
     grasp-client publish DIR_OR_FILE --camera cam0 [--fps 10] [--loop] [--count N]
     grasp-client health [--service-id ID]
 
-Common options: ``--cell cell0 --connect tcp/127.0.0.1:7447 --mode client --timeout 5``.
+Common options: ``--cell cell0 --connect tcp/127.0.0.1:7447 --mode client --timeout 5``;
+for a secured cell (docs/security.md) ``--connect tls/HOST:PORT --tls-root-ca CA.pem
+[--tls-cert CERT.pem --tls-key KEY.pem] [--user NAME --password-file FILE]``.
 Exit codes: 0 ok, 1 planned but no grasp, 2 bad usage or input, 3 service error, 4 timeout or
 no service.
 """
@@ -27,9 +31,10 @@ from quadgrasp_client.errors import (
     ServiceError,
     ServiceUnavailable,
 )
+from quadgrasp_client.protocol import PartSelector
 from quadgrasp_client.publisher import CameraPublisher
 from quadgrasp_client.results import PlanReply
-from quadgrasp_client.session import DEFAULT_ENDPOINT
+from quadgrasp_client.session import DEFAULT_ENDPOINT, Credentials, TlsClientSettings
 
 _IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg"}
 
@@ -53,6 +58,22 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="seconds to wait for a service and for each reply (default 5)",
     )
+    sec = common.add_argument_group("security (see docs/security.md)")
+    sec.add_argument(
+        "--tls-root-ca",
+        type=Path,
+        metavar="PEM",
+        help="connect over TLS (tls/ endpoints), trusting this CA certificate",
+    )
+    sec.add_argument("--tls-cert", type=Path, metavar="PEM", help="client certificate (mTLS)")
+    sec.add_argument("--tls-key", type=Path, metavar="PEM", help="its private key (mTLS)")
+    sec.add_argument("--user", help="user name for Zenoh user/password authentication")
+    sec.add_argument(
+        "--password-file",
+        type=Path,
+        metavar="FILE",
+        help="file whose first line is the user's password (never a password on the command line)",
+    )
     p = argparse.ArgumentParser(
         prog="grasp-client",
         description=__doc__,
@@ -63,7 +84,26 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--camera", required=True)
     plan.add_argument("--image", type=Path, help="plan on this PNG/JPEG instead of a frame")
     plan.add_argument("--frame-id", type=int)
-    plan.add_argument("--part", type=int)
+    which = plan.add_mutually_exclusive_group()
+    which.add_argument("--part", type=int, metavar="INDEX", help="the part with this index")
+    for kind, meta, what in (
+        ("near_px", ("X", "Y"), "the part nearest this image point"),
+        ("near_mm", ("X", "Y"), "the part nearest this table point (calibrated cameras)"),
+        ("roi_px", ("X", "Y", "W", "H"), "the parts whose centroid is in this image rectangle"),
+        ("roi_mm", ("X0", "Y0", "X1", "Y1"), "the same for a table rectangle, mm"),
+    ):
+        which.add_argument(
+            f"--{kind.replace('_', '-')}", dest=kind, type=float, nargs=len(meta), metavar=meta,
+            help=what,
+        )  # fmt: skip
+    plan.add_argument("--top-k", type=int, metavar="K", help="up to K distinct grasps per part")
+    plan.add_argument(
+        "--gripper",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a gripper size, e.g. max_opening_px=180 or max_opening_mm=80 (repeatable)",
+    )
     plan.add_argument("--json", action="store_true", help="print the whole reply as JSON")
     pub = sub.add_parser("publish", parents=[common], help="publish image files as frames")
     pub.add_argument("source", type=Path, help="a PNG/JPEG file or a folder of them")
@@ -74,6 +114,30 @@ def build_parser() -> argparse.ArgumentParser:
     health = sub.add_parser("health", parents=[common], help="print a service's health")
     health.add_argument("--service-id")
     return p
+
+
+def _part(args: argparse.Namespace) -> int | PartSelector | None:
+    """The part selector the options give (at most one of them)."""
+    for kind in ("near_px", "near_mm", "roi_px", "roi_mm"):
+        value = getattr(args, kind)
+        if value is not None:
+            return PartSelector(kind, tuple(value))
+    part: int | None = args.part
+    return part
+
+
+def _gripper(sizes: list[str]) -> dict[str, float]:
+    """``NAME=VALUE`` options as gripper overrides (ProtocolError if malformed)."""
+    out = {}
+    for item in sizes:
+        name, sep, value = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError(item)
+            out[name.strip()] = float(value)
+        except ValueError as exc:
+            raise ProtocolError(f"--gripper takes NAME=VALUE, got {item!r}") from exc
+    return out
 
 
 def _summary(reply: PlanReply) -> str:
@@ -92,6 +156,14 @@ def _summary(reply: PlanReply) -> str:
                 f"angle={math.degrees(g.angle_rad):.1f}deg width={g.width_px:.1f}px "
                 f"cost={g.cost:.3f}"
             )
+            t = part.grasp_in_table
+            if t is not None:
+                lines.append(
+                    f"      in {t.frame}: center=({t.center_mm[0]:.1f}, {t.center_mm[1]:.1f}) mm "
+                    f"angle={math.degrees(t.angle_rad):.1f}deg width={t.width_mm:.1f}mm"
+                )
+            if len(part.grasps) > 1:
+                lines.append(f"      and {len(part.grasps) - 1} alternative grasp(s)")
     return "\n".join(lines)
 
 
@@ -106,13 +178,39 @@ def _files(source: Path) -> list[Path]:
     return files
 
 
-def _publish(args: argparse.Namespace, connect: list[str]) -> int:
+def _security(
+    parser: argparse.ArgumentParser, args: argparse.Namespace
+) -> tuple[TlsClientSettings | None, Credentials | None]:
+    """The TLS settings and credentials the options ask for (usage errors exit 2)."""
+    if (args.user is None) != (args.password_file is None):
+        parser.error("--user and --password-file go together")
+    if args.tls_root_ca is None and (args.tls_cert is not None or args.tls_key is not None):
+        parser.error("--tls-cert and --tls-key need --tls-root-ca")
+    tls = None
+    if args.tls_root_ca is not None:
+        tls = TlsClientSettings(args.tls_root_ca, args.tls_cert, args.tls_key)
+    creds = None if args.user is None else Credentials.from_file(args.user, args.password_file)
+    return tls, creds
+
+
+def _publish(
+    args: argparse.Namespace,
+    connect: list[str],
+    tls: TlsClientSettings | None,
+    credentials: Credentials | None,
+) -> int:
     """Publish files at ``--fps``."""
     files = _files(args.source)
     period = 1.0 / args.fps if args.fps > 0 else 0.0
     sent = 0
     with CameraPublisher(
-        args.camera, cell=args.cell, prefix=args.prefix, connect=connect, mode=args.mode
+        args.camera,
+        cell=args.cell,
+        prefix=args.prefix,
+        connect=connect,
+        mode=args.mode,
+        tls=tls,
+        credentials=credentials,
     ) as cam:
         next_t = time.monotonic()
         while True:
@@ -130,19 +228,32 @@ def _publish(args: argparse.Namespace, connect: list[str]) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit code."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     connect = args.connect or [DEFAULT_ENDPOINT]
     try:
+        tls, credentials = _security(parser, args)
         if args.command == "publish":
-            return _publish(args, connect)
+            return _publish(args, connect, tls, credentials)
         with GraspClient(
-            args.cell, connect=connect, mode=args.mode, prefix=args.prefix, timeout_s=args.timeout
+            args.cell,
+            connect=connect,
+            mode=args.mode,
+            prefix=args.prefix,
+            timeout_s=args.timeout,
+            tls=tls,
+            credentials=credentials,
         ) as client:
             if args.command == "health":
                 print(json.dumps(client.health(args.service_id), indent=2))
                 return 0
             reply = client.plan(
-                args.camera, image=args.image, frame_id=args.frame_id, part=args.part
+                args.camera,
+                image=args.image,
+                frame_id=args.frame_id,
+                part=_part(args),
+                top_k=args.top_k,
+                gripper=_gripper(args.gripper),
             )
             print(json.dumps(reply.raw, indent=2) if args.json else _summary(reply))
             return 0 if reply.status == "ok" else 1

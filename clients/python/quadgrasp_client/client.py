@@ -1,7 +1,8 @@
 """``GraspClient`` (sync) and ``AsyncGraspClient`` (asyncio): ask the service for grasps.
 
-Both discover service instances through their liveliness tokens, spread queries over the live
-ones in turn, and turn error replies into typed exceptions carrying the code.
+Both discover service instances through their liveliness tokens, send each query to the live
+one with the fewest of this client's queries outstanding (ties in turn), and turn error
+replies into typed exceptions carrying the code.
 """
 
 from __future__ import annotations
@@ -32,13 +33,20 @@ from quadgrasp_client.frames import encode_array, encode_file
 from quadgrasp_client.protocol import (
     DEFAULT_PREFIX,
     Keys,
+    PartSelector,
     PlanRequest,
     check_name,
     parse_error,
     parse_reply,
 )
 from quadgrasp_client.results import PlanReply
-from quadgrasp_client.session import DEFAULT_ENDPOINT, Mode, open_session
+from quadgrasp_client.session import (
+    DEFAULT_ENDPOINT,
+    Credentials,
+    Mode,
+    TlsClientSettings,
+    open_session,
+)
 
 ImageArg = NDArray[np.uint8] | str | Path | None
 
@@ -56,6 +64,8 @@ class _ClientCore:
         prefix: str = DEFAULT_PREFIX,
         timeout_s: float = 5.0,
         session: zenoh.Session | None = None,
+        tls: TlsClientSettings | None = None,
+        credentials: Credentials | None = None,
     ) -> None:
         if not timeout_s > 0:
             raise QuadgraspError(f"timeout_s must be > 0, got {timeout_s!r}")
@@ -63,12 +73,18 @@ class _ClientCore:
         self.timeout_s = float(timeout_s)
         self._own_session = session is None
         self._session = session or open_session(
-            mode=mode, connect=connect, listen=listen, connect_timeout_s=timeout_s
+            mode=mode,
+            connect=connect,
+            listen=listen,
+            connect_timeout_s=timeout_s,
+            tls=tls,
+            credentials=credentials,
         )
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)
         self._live: list[str] = []
         self._next = 0
+        self._outstanding: dict[str, int] = {}  # this client's queries in flight, by service
         self._tokens = self._session.liveliness().declare_subscriber(
             self.keys.services, self._on_token, history=True
         )
@@ -95,10 +111,15 @@ class _ClientCore:
     def _pick(
         self, service_id: str | None, timeout_s: float, exclude: frozenset[str] = frozenset()
     ) -> str:
-        """A live service: the one asked for, else the next in turn among the live ones not in
-        ``exclude`` (waiting for one)."""
+        """A live service, counted as having one more query outstanding until
+        :meth:`_release`: the one asked for, else, among the live ones not in ``exclude``
+        (waiting for one), the one with the fewest of this client's queries outstanding, ties
+        broken in turn (so one query at a time goes round robin)."""
         if service_id is not None:
-            return check_name("service", service_id)
+            sid = check_name("service", service_id)
+            with self._lock:
+                self._outstanding[sid] = self._outstanding.get(sid, 0) + 1
+            return sid
         deadline = time.monotonic() + timeout_s
         with self._changed:
             while not (candidates := [s for s in self._live if s not in exclude]):
@@ -106,16 +127,30 @@ class _ClientCore:
                 if left <= 0:
                     raise ServiceUnavailable(self.keys.cell, timeout_s)
                 self._changed.wait(left)
-            sid = candidates[self._next % len(candidates)]
+            start = self._next % len(candidates)
             self._next += 1
+            # min() keeps the first of equals: the rotation from ``start`` breaks the ties.
+            in_turn = candidates[start:] + candidates[:start]
+            sid = min(in_turn, key=lambda s: self._outstanding.get(s, 0))
+            self._outstanding[sid] = self._outstanding.get(sid, 0) + 1
             return sid
+
+    def _release(self, sid: str) -> None:
+        """One query to ``sid`` is over (answered, failed or given up on)."""
+        with self._lock:
+            left = self._outstanding.get(sid, 0) - 1
+            if left > 0:
+                self._outstanding[sid] = left
+            else:
+                self._outstanding.pop(sid, None)
 
     def _request(
         self,
         camera: str,
         *,
         frame_id: int | None,
-        part: int | None,
+        part: int | PartSelector | None,
+        top_k: int | None,
         gripper: Mapping[str, float] | None,
         config: Mapping[str, Any] | None,
         image: ImageArg,
@@ -130,7 +165,8 @@ class _ClientCore:
         req = PlanRequest(
             camera=check_name("camera", camera),
             frame_id=frame_id,
-            part=part,
+            part=PartSelector.of(part),
+            top_k=top_k,
             gripper=dict(gripper or {}),
             config=dict(config or {}),
             request_id=uuid.uuid4().hex,
@@ -189,7 +225,9 @@ class _Attempts:
 
     Plan queries change nothing, so a query that a replica timed out on (it died
     mid-request) or was busy with is asked again of the next live replica not yet tried,
-    within the query's one timeout, unless the caller pinned a ``service_id``.
+    within the query's one timeout, unless the caller pinned a ``service_id``. Used as a
+    context manager: the replica being asked counts the query as outstanding until the
+    attempt fails or the block ends.
     """
 
     def __init__(self, core: _ClientCore, service_id: str | None, timeout_s: float) -> None:
@@ -198,17 +236,33 @@ class _Attempts:
         self._timeout_s = timeout_s
         self._deadline = time.monotonic() + timeout_s
         self._tried: set[str] = set()
+        self._asking: str | None = None
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._done()
+
+    def _done(self) -> None:
+        """The current attempt is over."""
+        if self._asking is not None:
+            self._core._release(self._asking)
+            self._asking = None
 
     def next(self) -> tuple[str, float]:
         """The replica to ask and the time left (GraspTimeout when none is left)."""
+        self._done()
         left = self._deadline - time.monotonic()
         if left <= 0:
             tried = ", ".join(sorted(self._tried))
             raise GraspTimeout(f"plan query ({tried} tried)", self._timeout_s)
-        return self._core._pick(self._service_id, left, frozenset(self._tried)), left
+        self._asking = self._core._pick(self._service_id, left, frozenset(self._tried))
+        return self._asking, left
 
     def failed(self, sid: str, exc: GraspTimeout | Busy) -> None:
         """Note a failure; re-raise ``exc`` unless another live replica should be asked."""
+        self._done()
         self._tried.add(sid)
         if self._service_id is not None:
             raise exc
@@ -237,6 +291,20 @@ class GraspClient(_ClientCore):
         Default 5 s.
     session : zenoh.Session, optional
         Use this session instead of opening one (it is then not closed by :meth:`close`).
+    tls : quadgrasp_client.session.TlsClientSettings, optional
+        Connect over TLS (``tls/HOST:PORT`` endpoints), checking the other side against this
+        CA, with a client certificate for mutual TLS if it has one. See docs/security.md.
+    credentials : quadgrasp_client.session.Credentials, optional
+        User name and password for Zenoh's user/password authentication.
+
+    Notes
+    -----
+    Replicas: with several service instances alive for the cell, each query goes to the one
+    with the fewest of this client's queries outstanding, ties broken round robin. One query
+    at a time therefore goes round robin; queries in flight together (threads sharing the
+    client) steer clear of a replica that is slow to answer (overloaded, or on a busy
+    machine). A query a replica times out on or answers ``busy`` is asked again of another
+    live one within the same timeout, unless ``service_id`` pins one.
 
     Examples
     --------
@@ -262,7 +330,8 @@ class GraspClient(_ClientCore):
         camera: str,
         *,
         frame_id: int | None = None,
-        part: int | None = None,
+        part: int | PartSelector | None = None,
+        top_k: int | None = None,
         gripper: Mapping[str, float] | None = None,
         config: Mapping[str, Any] | None = None,
         image: ImageArg = None,
@@ -277,18 +346,24 @@ class GraspClient(_ClientCore):
             Camera name.
         frame_id : int, optional
             A frame the service still keeps; default the latest.
-        part : int, optional
-            Plan only the part with this index.
+        part : int or PartSelector, optional
+            Answer for one part: an index, or ``PartSelector("near_px", (x, y))``,
+            ``("near_mm", (x, y))``, ``("roi_px", (x, y, w, h))``,
+            ``("roi_mm", (x_min, y_min, x_max, y_max))``. No match raises PartNotFound.
+        top_k : int, optional
+            Up to this many distinct grasps per part, best first (``PartResult.grasps``).
         gripper, config : mapping, optional
-            ``Gripper`` / ``PlannerConfig`` field overrides, e.g. ``{"max_opening_px": 180}``.
+            ``Gripper`` / ``PlannerConfig`` field overrides, e.g. ``{"max_opening_px": 180}``;
+            for a calibrated camera the sizes may be in mm (``{"max_opening_mm": 80}``).
         image : numpy.ndarray or path, optional
             Plan on this image instead of a stored frame (sent in the query's attachment).
         timeout_s : float, optional
             Default: the client's ``timeout_s``.
         service_id : str, optional
-            Ask this instance; default: the live instances in turn, and a query that one
-            times out on (it died mid-request) or is busy with is asked again of another live
-            instance within the same timeout (plan queries change nothing, so this is safe).
+            Ask this instance; default: the live instance with the fewest of this client's
+            queries outstanding (ties in turn), and a query that one times out on (it died
+            mid-request) or is busy with is asked again of another live instance within the
+            same timeout (plan queries change nothing, so this is safe).
 
         Raises
         ------
@@ -296,20 +371,26 @@ class GraspClient(_ClientCore):
         """
         t = self.timeout_s if timeout_s is None else timeout_s
         req, data = self._request(
-            camera, frame_id=frame_id, part=part, gripper=gripper, config=config, image=image
+            camera,
+            frame_id=frame_id,
+            part=part,
+            top_k=top_k,
+            gripper=gripper,
+            config=config,
+            image=image,
         )
-        attempts = _Attempts(self, service_id, t)
-        while True:
-            sid, left = attempts.next()
-            what = f"plan query to {sid}"
-            try:
-                for reply in self._session.get(
-                    self.keys.plan(sid), payload=req.to_json(), attachment=data, timeout=left
-                ):
-                    return self._result(reply, req, what, left)
-                raise GraspTimeout(what, left)
-            except (GraspTimeout, Busy) as exc:
-                attempts.failed(sid, exc)
+        with _Attempts(self, service_id, t) as attempts:
+            while True:
+                sid, left = attempts.next()
+                what = f"plan query to {sid}"
+                try:
+                    for reply in self._session.get(
+                        self.keys.plan(sid), payload=req.to_json(), attachment=data, timeout=left
+                    ):
+                        return self._result(reply, req, what, left)
+                    raise GraspTimeout(what, left)
+                except (GraspTimeout, Busy) as exc:
+                    attempts.failed(sid, exc)
 
     def health(
         self, service_id: str | None = None, *, timeout_s: float | None = None
@@ -407,7 +488,8 @@ class AsyncGraspClient(_ClientCore):
         camera: str,
         *,
         frame_id: int | None = None,
-        part: int | None = None,
+        part: int | PartSelector | None = None,
+        top_k: int | None = None,
         gripper: Mapping[str, float] | None = None,
         config: Mapping[str, Any] | None = None,
         image: ImageArg = None,
@@ -417,21 +499,27 @@ class AsyncGraspClient(_ClientCore):
         """Like :meth:`GraspClient.plan`, awaited."""
         t = self.timeout_s if timeout_s is None else timeout_s
         req, data = self._request(
-            camera, frame_id=frame_id, part=part, gripper=gripper, config=config, image=image
+            camera,
+            frame_id=frame_id,
+            part=part,
+            top_k=top_k,
+            gripper=gripper,
+            config=config,
+            image=image,
         )
         if service_id is None:
             await self.wait_for_service(t)
-        attempts = _Attempts(self, service_id, t)
-        while True:
-            sid, left = attempts.next()
-            what = f"plan query to {sid}"
-            try:
-                reply = await self._get(
-                    self.keys.plan(sid), what, left, payload=req.to_json(), attachment=data
-                )
-                return self._result(reply, req, what, left)
-            except (GraspTimeout, Busy) as exc:
-                attempts.failed(sid, exc)
+        with _Attempts(self, service_id, t) as attempts:
+            while True:
+                sid, left = attempts.next()
+                what = f"plan query to {sid}"
+                try:
+                    reply = await self._get(
+                        self.keys.plan(sid), what, left, payload=req.to_json(), attachment=data
+                    )
+                    return self._result(reply, req, what, left)
+                except (GraspTimeout, Busy) as exc:
+                    attempts.failed(sid, exc)
 
     async def health(
         self, service_id: str | None = None, *, timeout_s: float | None = None

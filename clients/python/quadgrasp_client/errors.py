@@ -94,6 +94,12 @@ class TooLarge(ServiceError):
     code = "too_large"
 
 
+class PartNotFound(ServiceError):
+    """``part_not_found``: no part matches ``request.part`` (index, point or region)."""
+
+    code = "part_not_found"
+
+
 class InternalError(ServiceError):
     """``internal``: the service failed unexpectedly (a bug; it is logged there)."""
 
@@ -110,6 +116,7 @@ ERROR_CLASSES: dict[str, type[ServiceError]] = {
         PlannerFailed,
         Busy,
         TooLarge,
+        PartNotFound,
         InternalError,
     )
 }

@@ -42,8 +42,14 @@ ERROR_CODES = (
     "planner_error",
     "busy",
     "too_large",
+    "part_not_found",
     "internal",
 )
+MAX_TOP_K = 32
+PartKind = Literal["index", "near_px", "near_mm", "roi_px", "roi_mm"]
+PART_KINDS: tuple[str, ...] = get_args(PartKind)
+# Gripper sizes a request may give in millimetres (converted per part by the service).
+GRIPPER_MM_FIELDS = ("max_opening_mm", "finger_width_mm", "finger_thickness_mm")
 
 
 def check_name(kind: str, value: object) -> str:
@@ -282,6 +288,89 @@ class FrameInfo:
 
 
 @dataclass(frozen=True)
+class PartSelector:
+    """Which part a request plans for (``request.part``).
+
+    Kinds and values:
+
+    - ``index``: the part with this stable index (``parts[].index``); value ``(i,)``.
+    - ``near_px`` / ``near_mm``: the part nearest a point, (x, y) in pixels or table mm (the
+      latter needs a calibrated camera). Nearest by distance to the part's bounding box (0 when
+      the point is inside it), ties broken by the distance to its centroid.
+    - ``roi_px``: the parts whose centroid lies in the image rectangle (x, y, w, h) px.
+    - ``roi_mm``: the parts whose centroid lies in the table rectangle
+      (x_min, y_min, x_max, y_max) mm (calibrated cameras).
+
+    On the wire: ``"part": 3`` (an index), or an object with one of the kinds as its only key,
+    e.g. ``{"near_px": [320, 240]}`` or ``{"roi_px": [0, 0, 320, 480]}``.
+    """
+
+    kind: PartKind
+    value: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if self.kind not in PART_KINDS:
+            raise ProtocolError(f"request.part kind must be one of {PART_KINDS}, got {self.kind!r}")
+        n = {"index": 1, "near_px": 2, "near_mm": 2, "roi_px": 4, "roi_mm": 4}[self.kind]
+        v = self.value
+        if not (isinstance(v, tuple) and len(v) == n):
+            raise ProtocolError(f"request.part.{self.kind} needs {n} numbers, got {v!r}"[:200])
+        for x in v:
+            if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x):
+                raise ProtocolError(f"request.part.{self.kind} must be finite numbers"[:200])
+        if self.kind == "index" and not (isinstance(v[0], int) and 0 <= v[0] <= 1_000_000):
+            raise ProtocolError("request.part index must be an integer in [0, 1000000]")
+        if self.kind == "roi_px" and not (v[2] > 0 and v[3] > 0):
+            raise ProtocolError("request.part.roi_px is (x, y, w, h) with w, h > 0")
+        if self.kind == "roi_mm" and not (v[2] > v[0] and v[3] > v[1]):
+            raise ProtocolError("request.part.roi_mm is (x_min, y_min, x_max, y_max)")
+
+    @staticmethod
+    def of(value: PartSelector | int | None) -> PartSelector | None:
+        """An index, a selector or None, as a selector (or None)."""
+        if value is None or isinstance(value, PartSelector):
+            return value
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ProtocolError(f"part must be an index or a PartSelector, got {value!r}"[:200])
+        return PartSelector("index", (value,))
+
+    @property
+    def index(self) -> int | None:
+        """The index of an ``index`` selector, else None."""
+        return int(self.value[0]) if self.kind == "index" else None
+
+    def to_obj(self) -> int | dict[str, list[float]]:
+        """The wire form: a bare index, or ``{kind: [numbers]}``."""
+        if self.kind == "index":
+            return int(self.value[0])
+        return {self.kind: list(self.value)}
+
+    @staticmethod
+    def from_obj(obj: Any) -> PartSelector | None:
+        """Decode ``request.part`` (None, an index, or a one-key object)."""
+        if obj is None:
+            return None
+        if isinstance(obj, int) and not isinstance(obj, bool):
+            if not 0 <= obj <= 1_000_000:
+                raise ProtocolError(f"request.part={obj} is outside [0, 1000000]"[:200])
+            return PartSelector("index", (obj,))
+        if not (isinstance(obj, dict) and len(obj) == 1):
+            raise ProtocolError(
+                f"request.part must be an index or an object with one of {PART_KINDS}"
+            )
+        ((kind, value),) = obj.items()
+        if kind not in PART_KINDS:
+            raise ProtocolError(
+                f"request.part kind must be one of {PART_KINDS}, got {kind!r}"[:200]
+            )
+        if kind == "index":
+            value = [value]
+        if not isinstance(value, list):
+            raise ProtocolError(f"request.part.{kind} must be a list of numbers"[:200])
+        return PartSelector(kind, tuple(value))
+
+
+@dataclass(frozen=True)
 class PlanRequest:
     """A plan query's payload.
 
@@ -291,10 +380,15 @@ class PlanRequest:
         Which camera's frame to plan on (also the name recorded with a query-carried image).
     frame_id : int or None
         A frame the service still keeps; None plans on the latest.
-    part : int or None
-        Plan only the part with this index; None plans every part.
+    part : PartSelector or None
+        Answer for one part (by index, nearest a point, or inside a region; see
+        :class:`PartSelector`); None answers for every part. An int is taken as an index.
+    top_k : int or None
+        Up to this many distinct grasps per part, best first (1..32); None gives one.
     gripper, config : dict
-        Overrides of ``planner_core.Gripper`` / ``PlannerConfig`` fields by name.
+        Overrides of ``planner_core.Gripper`` / ``PlannerConfig`` fields by name. The gripper
+        may also be given in millimetres (``max_opening_mm``, ``finger_width_mm``,
+        ``finger_thickness_mm``) for a calibrated camera, each size in px or mm, not both.
     request_id : str or None
         Echoed in the reply; the client sets one per query to match replies to requests.
     image : FrameInfo or None
@@ -304,20 +398,32 @@ class PlanRequest:
 
     camera: str
     frame_id: int | None = None
-    part: int | None = None
+    part: PartSelector | None = None
     gripper: dict[str, float] = field(default_factory=dict)
     config: dict[str, Any] = field(default_factory=dict)
     request_id: str | None = None
     image: FrameInfo | None = None
+    top_k: int | None = None
 
     def __post_init__(self) -> None:
         check_name("camera", self.camera)
-        for name in ("frame_id", "part"):
-            value = getattr(self, name)
-            if value is not None and (
-                not isinstance(value, int) or isinstance(value, bool) or value < 0
-            ):
-                raise ProtocolError(f"request.{name} must be a non-negative integer or None")
+        value = self.frame_id
+        if value is not None and (
+            not isinstance(value, int) or isinstance(value, bool) or value < 0
+        ):
+            raise ProtocolError("request.frame_id must be a non-negative integer or None")
+        object.__setattr__(self, "part", PartSelector.of(self.part))
+        k = self.top_k
+        if k is not None and (
+            not isinstance(k, int) or isinstance(k, bool) or not 1 <= k <= MAX_TOP_K
+        ):
+            raise ProtocolError(
+                f"request.top_k must be an integer in [1, {MAX_TOP_K}], got {k!r}"[:200]
+            )
+        mm = [f for f in GRIPPER_MM_FIELDS if f in self.gripper]
+        both = [f for f in mm if f.replace("_mm", "_px") in self.gripper]
+        if both:
+            raise ProtocolError(f"request.gripper gives {both} both in mm and in px")
 
     def to_json(self) -> bytes:
         """The query payload bytes (ProtocolError if an override is not finite)."""
@@ -325,7 +431,9 @@ class PlanRequest:
         if self.frame_id is not None:
             obj["frame_id"] = self.frame_id
         if self.part is not None:
-            obj["part"] = self.part
+            obj["part"] = self.part.to_obj()
+        if self.top_k is not None:
+            obj["top_k"] = self.top_k
         if self.gripper:
             obj["gripper"] = self.gripper
         if self.config:
@@ -347,7 +455,17 @@ class PlanRequest:
         obj = _json_object(data, "plan request", MAX_REQUEST_BYTES)
         _unknown_keys(
             obj,
-            {"v", "camera", "frame_id", "part", "gripper", "config", "request_id", "image"},
+            {
+                "v",
+                "camera",
+                "frame_id",
+                "part",
+                "top_k",
+                "gripper",
+                "config",
+                "request_id",
+                "image",
+            },
             "request",
         )
         version = obj.get("v")
@@ -370,7 +488,8 @@ class PlanRequest:
         return PlanRequest(
             camera=camera,
             frame_id=_optional_int(obj, "frame_id", "request"),
-            part=_optional_int(obj, "part", "request", hi=1_000_000),
+            part=PartSelector.from_obj(obj.get("part")),
+            top_k=_optional_int(obj, "top_k", "request", lo=1, hi=MAX_TOP_K),
             gripper=dict(obj.get("gripper", {})),
             config=dict(obj.get("config", {})),
             request_id=request_id,

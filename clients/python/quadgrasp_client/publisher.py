@@ -13,13 +13,21 @@ from numpy.typing import NDArray
 
 from quadgrasp_client.frames import encode_array, encode_file
 from quadgrasp_client.protocol import DEFAULT_PREFIX, FrameInfo, Keys
-from quadgrasp_client.session import DEFAULT_ENDPOINT, Mode, open_session
+from quadgrasp_client.session import (
+    DEFAULT_ENDPOINT,
+    Credentials,
+    Mode,
+    TlsClientSettings,
+    open_session,
+)
 
 
 class CameraPublisher:
     """Publishes one camera's frames (numpy arrays or PNG/JPEG files).
 
-    Frame ids count up from ``first_frame_id`` unless given per frame.
+    Frame ids count up from ``first_frame_id`` unless given per frame. ``connect``, ``mode``,
+    ``listen``, ``connect_timeout_s``, ``tls`` and ``credentials`` are those of
+    :func:`quadgrasp_client.session.open_session`; ``session`` uses an open session instead.
 
     Examples
     --------
@@ -40,13 +48,20 @@ class CameraPublisher:
         first_frame_id: int = 0,
         connect_timeout_s: float = 10.0,
         session: zenoh.Session | None = None,
+        tls: TlsClientSettings | None = None,
+        credentials: Credentials | None = None,
     ) -> None:
         self.keys = Keys(cell, prefix)
         self.camera = camera
         self.key = self.keys.camera(camera)
         self._own_session = session is None
         self._session = session or open_session(
-            mode=mode, connect=connect, listen=listen, connect_timeout_s=connect_timeout_s
+            mode=mode,
+            connect=connect,
+            listen=listen,
+            connect_timeout_s=connect_timeout_s,
+            tls=tls,
+            credentials=credentials,
         )
         # Frames must not be dropped silently: block rather than drop under congestion.
         self._publisher = self._session.declare_publisher(
