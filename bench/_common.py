@@ -1,4 +1,5 @@
-"""Helpers the benchmark scripts share: percentiles, the machine description, process memory.
+"""Helpers the benchmark scripts share: percentiles, the machine description, process memory,
+and the clients' tally of plan queries (busy replies retried after a back-off).
 
 The scripts run as ``python bench/NAME.py``; each puts the repository root in place of its
 own folder on ``sys.path`` (the folder would shadow the ``service`` package and the standard
@@ -13,11 +14,22 @@ import os
 import platform
 import statistics
 import sys
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
+from quadgrasp_client import (
+    Busy,
+    GraspTimeout,
+    PlanReply,
+    ProtocolError,
+    QuadgraspError,
+    ServiceError,
+)
 
 
 def pct(values: list[float], q: float) -> float:
@@ -133,3 +145,108 @@ def tree_cpu_s(pid: int) -> dict[str, float]:
         if used is not None:
             out[str(child)] = used
     return out
+
+
+# -- client tallies ----------------------------------------------------------------------------
+
+BUSY_BACKOFF_S = (0.002, 0.02)  # first and longest back-off after a busy reply (doubling)
+
+
+@dataclass
+class Tally:
+    """What one client thread's plan queries gave; each script reports the fields it uses."""
+
+    ok: int = 0
+    error: int = 0
+    busy: int = 0
+    lost: int = 0
+    mismatched: int = 0
+    other: int = 0
+    mismatch_kinds: dict[str, int] = field(default_factory=dict)
+    errors_by_code: dict[str, int] = field(default_factory=dict)
+    by_service: dict[str, int] = field(default_factory=dict)
+    latencies_ms: list[float] = field(default_factory=list)
+    plan_ms: list[float] = field(default_factory=list)  # the service's timing_ms["plan"]
+    samples: list[str] = field(default_factory=list)
+
+    def note(self, text: str) -> None:
+        """Keep a few failure texts for the report."""
+        if len(self.samples) < 3:
+            self.samples.append(text[:300])
+
+    def mismatch(self, kind: str, text: str) -> None:
+        """One reply for another request (``request_id``), frame or plan than asked."""
+        self.mismatched += 1
+        self.mismatch_kinds[kind] = self.mismatch_kinds.get(kind, 0) + 1
+        self.note(f"mismatched ({kind}): {text}")
+
+    def answered(self, reply: PlanReply, latency_ms: float) -> None:
+        """One good reply, ``latency_ms`` after the query was first sent."""
+        self.ok += 1
+        self.by_service[reply.service_id] = self.by_service.get(reply.service_id, 0) + 1
+        self.latencies_ms.append(latency_ms)
+        self.plan_ms.append(reply.timing_ms.get("plan", math.nan))
+
+    @staticmethod
+    def combined(tallies: Iterable[Tally]) -> Tally:
+        """Every client's tally in one: counts summed, lists joined in client order."""
+        out = Tally()
+        for t in tallies:
+            for name in ("ok", "error", "busy", "lost", "mismatched", "other"):
+                setattr(out, name, getattr(out, name) + getattr(t, name))
+            for name in ("mismatch_kinds", "errors_by_code", "by_service"):
+                merged: dict[str, int] = getattr(out, name)
+                for k, v in getattr(t, name).items():
+                    merged[k] = merged.get(k, 0) + v
+            out.latencies_ms += t.latencies_ms
+            out.plan_ms += t.plan_ms
+            out.samples += t.samples
+        return out
+
+
+def ask(t: Tally, plan: Callable[[], PlanReply], *, retry_busy: bool = True) -> PlanReply | None:
+    """Send one plan query (``plan()``) and count how it failed, if it did.
+
+    Parameters
+    ----------
+    t : Tally
+        Where a failure is counted (``lost``, ``mismatched``, ``error``, ``other``) and, with
+        ``retry_busy``, each busy reply (``busy``).
+    plan : callable
+        Sends the query (e.g. ``lambda: client.plan("cam0")``); called again after a busy
+        reply.
+    retry_busy : bool
+        Retry a busy reply after a back-off (``BUSY_BACKOFF_S``, doubling) rather than count
+        it as an error with code ``busy``.
+
+    Returns
+    -------
+    PlanReply or None
+        The reply, not yet counted (the caller checks it, then calls ``t.answered``); None
+        for a failure, already counted.
+    """
+    retried: tuple[type[Exception], ...] = (Busy,) if retry_busy else ()
+    backoff = BUSY_BACKOFF_S[0]
+    while True:
+        try:
+            return plan()
+        except retried:
+            t.busy += 1
+            time.sleep(backoff)
+            backoff = min(2 * backoff, BUSY_BACKOFF_S[1])
+        except GraspTimeout as exc:
+            t.lost += 1
+            t.note(f"lost: {exc}")
+            return None
+        except ProtocolError as exc:  # raised by the client for a reply to another request
+            t.mismatch("request_id", str(exc))
+            return None
+        except ServiceError as exc:
+            t.error += 1
+            t.errors_by_code[exc.code] = t.errors_by_code.get(exc.code, 0) + 1
+            t.note(f"error: {exc}")
+            return None
+        except QuadgraspError as exc:
+            t.other += 1
+            t.note(f"other: {type(exc).__name__}: {exc}")
+            return None

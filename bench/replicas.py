@@ -37,90 +37,40 @@ import statistics
 import tempfile
 import threading
 import time
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from quadgrasp_client import (
-    Busy,
     CameraPublisher,
     GraspClient,
     GraspTimeout,
-    ProtocolError,
-    QuadgraspError,
     ServiceError,
     UnknownCamera,
 )
 
-from bench._common import cpu_s, load_average, machine, summary, tree_cpu_s
+from bench._common import Tally, ask, cpu_s, load_average, machine, summary, tree_cpu_s
 from planner_core.scenes import demo_scene
 from service.process import RouterProcess, ServiceProcess, start_router, start_service
 
 CELL = "cell0"
 CAMERA = "cam0"
 QUERY_TIMEOUT_S = 10.0
-BUSY_BACKOFF_S = (0.002, 0.02)
-
-
-@dataclass
-class Tally:
-    """One client thread's outcome."""
-
-    ok: int = 0
-    error: int = 0
-    busy: int = 0
-    lost: int = 0
-    mismatched: int = 0
-    other: int = 0
-    by_service: dict[str, int] = field(default_factory=dict)
-    latencies_ms: list[float] = field(default_factory=list)
-    samples: list[str] = field(default_factory=list)
-
-    def note(self, text: str) -> None:
-        """Keep a few failure texts for the report."""
-        if len(self.samples) < 3:
-            self.samples.append(text[:300])
 
 
 def one_query(client: GraspClient, frame_id: int, pin: str | None, t: Tally) -> None:
     """One plan on the published frame (busy retried after a back-off), checked, counted;
     asked of replica ``pin`` if given."""
-    backoff = BUSY_BACKOFF_S[0]
     t0 = time.perf_counter()
-    while True:
-        try:
-            reply = client.plan(
-                CAMERA, frame_id=frame_id, timeout_s=QUERY_TIMEOUT_S, service_id=pin
-            )
-        except Busy:
-            t.busy += 1
-            time.sleep(backoff)
-            backoff = min(2 * backoff, BUSY_BACKOFF_S[1])
-            continue
-        except GraspTimeout as exc:
-            t.lost += 1
-            t.note(f"lost: {exc}")
-            return
-        except ProtocolError as exc:  # the client's request_id check
-            t.mismatched += 1
-            t.note(f"mismatched: {exc}")
-            return
-        except ServiceError as exc:
-            t.error += 1
-            t.note(f"error: {exc}")
-            return
-        except QuadgraspError as exc:
-            t.other += 1
-            t.note(f"other: {type(exc).__name__}: {exc}")
-            return
-        break
-    if reply.frame_id != frame_id or reply.camera != CAMERA:
-        t.mismatched += 1
-        t.note(f"mismatched: asked frame {frame_id}, got {reply.frame_id}")
+    reply = ask(
+        t,
+        lambda: client.plan(CAMERA, frame_id=frame_id, timeout_s=QUERY_TIMEOUT_S, service_id=pin),
+    )
+    if reply is None:
         return
-    t.ok += 1
-    t.by_service[reply.service_id] = t.by_service.get(reply.service_id, 0) + 1
-    t.latencies_ms.append((time.perf_counter() - t0) * 1e3)
+    if reply.frame_id != frame_id or reply.camera != CAMERA:
+        t.mismatch("frame_id", f"asked frame {frame_id}, got {reply.frame_id}")
+        return
+    t.answered(reply, (time.perf_counter() - t0) * 1e3)
 
 
 def measure(
@@ -180,27 +130,23 @@ def measure(
     own = (cpu_s(os.getpid()) or 0.0) - own0
     if crashed:
         raise RuntimeError(f"client threads failed: {crashed}")
-    by_service: dict[str, int] = {}
-    for t in tallies:
-        for k, v in t.by_service.items():
-            by_service[k] = by_service.get(k, 0) + v
-    ok = sum(t.ok for t in tallies)
+    every = Tally.combined(tallies)
     return {
         "replicas": 1 if pin is not None else len(services),
         "clients": clients,
         "requests_per_client": requests,
         "warmup_per_client": warmup,
         "wall_s": wall,
-        "plans_per_s": ok / wall,
-        "latency_ok_ms": summary([x for t in tallies for x in t.latencies_ms]),
-        "ok": ok,
-        "error": sum(t.error for t in tallies),
-        "busy": sum(t.busy for t in tallies),
-        "lost": sum(t.lost for t in tallies),
-        "mismatched": sum(t.mismatched for t in tallies),
-        "other": sum(t.other for t in tallies),
-        "by_service": dict(sorted(by_service.items())),
-        "samples": [s for t in tallies for s in t.samples][:5],
+        "plans_per_s": every.ok / wall,
+        "latency_ok_ms": summary(every.latencies_ms),
+        "ok": every.ok,
+        "error": every.error,
+        "busy": every.busy,
+        "lost": every.lost,
+        "mismatched": every.mismatched,
+        "other": every.other,
+        "by_service": dict(sorted(every.by_service.items())),
+        "samples": every.samples[:5],
         "cpu_s_per_s": {
             "router": cpu[router.proc.pid] / wall,
             **{s.service_id: cpu[s.proc.pid] / wall for s in services},

@@ -43,7 +43,7 @@ import time
 import uuid
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager, suppress
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -53,17 +53,13 @@ import zenoh
 from quadgrasp_client import (
     CameraPublisher,
     GraspClient,
-    GraspTimeout,
     PlanReply,
-    ProtocolError,
-    QuadgraspError,
-    ServiceError,
     UnknownCamera,
 )
 from quadgrasp_client.protocol import FrameInfo, PlanRequest, parse_reply
 from quadgrasp_client.session import open_session
 
-from bench._common import machine, pct, summary
+from bench._common import Tally, ask, machine, pct, summary
 from planner_core.scenes import demo_scene
 from service.process import ServiceProcess, free_port, start_service
 
@@ -304,53 +300,17 @@ def wait_for_echo(session: zenoh.Session, timeout_s: float = 30.0) -> None:
     raise RuntimeError("echo queryable never answered")
 
 
-@dataclass
-class Tally:
-    """One client thread's outcome."""
-
-    ok: int = 0
-    error: int = 0
-    lost: int = 0
-    mismatched: int = 0
-    other: int = 0
-    latencies_ms: list[float] = field(default_factory=list)
-    errors_by_code: dict[str, int] = field(default_factory=dict)
-    samples: list[str] = field(default_factory=list)
-
-    def note(self, exc: BaseException) -> None:
-        """Keep a few exception texts for the report."""
-        if len(self.samples) < 3:
-            self.samples.append(f"{type(exc).__name__}: {exc}"[:300])
-
-
 def client_thread(endpoint: str, m: int, barrier: threading.Barrier, out: Tally) -> None:
-    """One concurrent client: its own GraspClient, ``m`` plans on the published frame."""
+    """One concurrent client: its own GraspClient, ``m`` plans on the published frame (a busy
+    reply is not retried here: it counts as an error with code ``busy``)."""
     with GraspClient(CELL, connect=[endpoint], timeout_s=QUERY_TIMEOUT_S) as client:
         client.wait_for_service()
         barrier.wait()
         for _ in range(m):
             t0 = time.perf_counter()
-            try:
-                client.plan(CAMERA)
-            except GraspTimeout as exc:
-                out.lost += 1
-                out.note(exc)
-                continue
-            except ProtocolError as exc:  # the client raises it on a mismatched request_id
-                out.mismatched += 1
-                out.note(exc)
-                continue
-            except ServiceError as exc:
-                out.error += 1
-                out.errors_by_code[exc.code] = out.errors_by_code.get(exc.code, 0) + 1
-                out.note(exc)
-                continue
-            except QuadgraspError as exc:
-                out.other += 1
-                out.note(exc)
-                continue
-            out.ok += 1
-            out.latencies_ms.append((time.perf_counter() - t0) * 1e3)
+            reply = ask(out, lambda: client.plan(CAMERA), retry_busy=False)
+            if reply is not None:
+                out.answered(reply, (time.perf_counter() - t0) * 1e3)
 
 
 def throughput(endpoint: str, clients: int, m: int) -> dict[str, Any]:
@@ -383,26 +343,21 @@ def throughput(endpoint: str, clients: int, m: int) -> dict[str, Any]:
     wall = time.perf_counter() - t0
     if crashed:
         raise RuntimeError(f"client threads failed: {crashed}")
-    lat = [x for t in tallies for x in t.latencies_ms]
-    ok = sum(t.ok for t in tallies)
-    codes: dict[str, int] = {}
-    for tally in tallies:
-        for k, v in tally.errors_by_code.items():
-            codes[k] = codes.get(k, 0) + v
+    every = Tally.combined(tallies)
     return {
         "clients": clients,
         "requests_per_client": m,
         "requests": clients * m,
         "wall_s": wall,
-        "plans_per_s": ok / wall,
-        "latency_ok": summary(lat),
-        "ok": ok,
-        "error": sum(t.error for t in tallies),
-        "lost": sum(t.lost for t in tallies),
-        "mismatched": sum(t.mismatched for t in tallies),
-        "other": sum(t.other for t in tallies),
-        "errors_by_code": codes,
-        "samples": [s for t in tallies for s in t.samples][:5],
+        "plans_per_s": every.ok / wall,
+        "latency_ok": summary(every.latencies_ms),
+        "ok": every.ok,
+        "error": every.error,
+        "lost": every.lost,
+        "mismatched": every.mismatched,
+        "other": every.other,
+        "errors_by_code": every.errors_by_code,
+        "samples": every.samples[:5],
     }
 
 

@@ -40,29 +40,29 @@ if sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
 
 import argparse
 import json
-import math
 import os
 import shutil
 import statistics
 import tempfile
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from quadgrasp_client import (
-    Busy,
-    CameraPublisher,
-    GraspClient,
-    GraspTimeout,
-    PlanReply,
-    ProtocolError,
-    QuadgraspError,
-    ServiceError,
-)
+from quadgrasp_client import CameraPublisher, GraspClient, PlanReply
 
-from bench._common import cpu_s, load_average, machine, summary, tree_cpu_s, tree_rss
+from bench._common import (
+    BUSY_BACKOFF_S,
+    Tally,
+    ask,
+    cpu_s,
+    load_average,
+    machine,
+    summary,
+    tree_cpu_s,
+    tree_rss,
+)
 from planner_core import plan_grasp
 from planner_core.result import strip_timing
 from planner_core.scenes import demo_scene
@@ -74,7 +74,6 @@ FPS = 30.0
 QUERY_TIMEOUT_S = 10.0
 KNOWN_AGE_S = 0.1  # a "known" frame was published at least this long ago
 FRAMES_KEPT = 32  # ~1 s of frames at 30 Hz: a known frame is still kept when its query runs
-BUSY_BACKOFF_S = (0.002, 0.02)  # first and longest back-off after a busy reply (doubling)
 SCENES = [
     ("u_shape", 0.3),
     ("l_shape", 0.9),
@@ -190,35 +189,6 @@ class Camera:
         return None
 
 
-@dataclass
-class Tally:
-    """One client thread's outcome."""
-
-    ok: int = 0
-    error: int = 0
-    busy: int = 0
-    lost: int = 0
-    mismatched: int = 0
-    other: int = 0
-    mismatch_kinds: dict[str, int] = field(default_factory=dict)
-    errors_by_code: dict[str, int] = field(default_factory=dict)
-    by_service: dict[str, int] = field(default_factory=dict)
-    latencies_ms: list[float] = field(default_factory=list)
-    plan_ms: list[float] = field(default_factory=list)  # the service's timing_ms["plan"]
-    samples: list[str] = field(default_factory=list)
-
-    def note(self, text: str) -> None:
-        """Keep a few failure texts for the report."""
-        if len(self.samples) < 3:
-            self.samples.append(text[:300])
-
-    def mismatch(self, kind: str, text: str) -> None:
-        """One mismatched reply."""
-        self.mismatched += 1
-        self.mismatch_kinds[kind] = self.mismatch_kinds.get(kind, 0) + 1
-        self.note(f"mismatched ({kind}): {text}")
-
-
 def one_query(
     client: GraspClient, camera: Camera, scene: Scene, i: int, last_latest: list[int], t: Tally
 ) -> None:
@@ -228,33 +198,10 @@ def one_query(
     kept it then, so a later query for the latest frame must not get an older one.
     """
     asked = camera.known() if i % 2 == 0 else None
-    backoff = BUSY_BACKOFF_S[0]
     t0 = time.perf_counter()
-    while True:
-        try:
-            reply = client.plan(CAMERA, frame_id=asked, timeout_s=QUERY_TIMEOUT_S)
-        except Busy:
-            t.busy += 1
-            time.sleep(backoff)
-            backoff = min(2 * backoff, BUSY_BACKOFF_S[1])
-            continue
-        except GraspTimeout as exc:
-            t.lost += 1
-            t.note(f"lost: {exc}")
-            return
-        except ProtocolError as exc:  # raised by the client for a reply to another request
-            t.mismatch("request_id", str(exc))
-            return
-        except ServiceError as exc:
-            t.error += 1
-            t.errors_by_code[exc.code] = t.errors_by_code.get(exc.code, 0) + 1
-            t.note(f"error: {exc}")
-            return
-        except QuadgraspError as exc:
-            t.other += 1
-            t.note(f"other: {type(exc).__name__}: {exc}")
-            return
-        break
+    reply = ask(t, lambda: client.plan(CAMERA, frame_id=asked, timeout_s=QUERY_TIMEOUT_S))
+    if reply is None:
+        return
     dt = (time.perf_counter() - t0) * 1e3
     if asked is not None and reply.frame_id != asked:
         t.mismatch("frame_id", f"asked frame {asked}, got {reply.frame_id}")
@@ -272,10 +219,7 @@ def one_query(
         return
     # The service has this frame now: a later "latest" reply must not be older.
     last_latest[0] = max(last_latest[0], reply.frame_id)
-    t.ok += 1
-    t.by_service[reply.service_id] = t.by_service.get(reply.service_id, 0) + 1
-    t.latencies_ms.append(dt)
-    t.plan_ms.append(reply.timing_ms.get("plan", math.nan))
+    t.answered(reply, dt)
 
 
 def phase(
@@ -382,36 +326,25 @@ def _soak(
     with GraspClient(CELL, connect=[svc.endpoint], timeout_s=QUERY_TIMEOUT_S) as client:
         health = client.health(svc.service_id)
 
-    def total(attr: str) -> int:
-        return sum(getattr(t, attr) for t in tallies)
-
-    def merged(attr: str) -> dict[str, int]:
-        out: dict[str, int] = {}
-        for t in tallies:
-            for k, v in getattr(t, attr).items():
-                out[k] = out.get(k, 0) + v
-        return out
-
-    ok = total("ok")
-    lat = [x for t in tallies for x in t.latencies_ms]
+    every = Tally.combined(tallies)
     return {
         "clients": clients,
         "requests_per_client": requests,
         "warmup_per_client": warmup,
         "requests": clients * requests,
         "wall_s": wall,
-        "plans_per_s": ok / wall,
-        "latency_ok_ms": summary(lat),
-        "service_plan_ms": summary([x for t in tallies for x in t.plan_ms]),
-        "ok": ok,
-        "error": total("error"),
-        "busy": total("busy"),
-        "lost": total("lost"),
-        "mismatched": total("mismatched"),
-        "other": total("other"),
-        "mismatch_kinds": merged("mismatch_kinds"),
-        "errors_by_code": merged("errors_by_code"),
-        "samples": [s for t in tallies for s in t.samples][:8],
+        "plans_per_s": every.ok / wall,
+        "latency_ok_ms": summary(every.latencies_ms),
+        "service_plan_ms": summary(every.plan_ms),
+        "ok": every.ok,
+        "error": every.error,
+        "busy": every.busy,
+        "lost": every.lost,
+        "mismatched": every.mismatched,
+        "other": every.other,
+        "mismatch_kinds": every.mismatch_kinds,
+        "errors_by_code": every.errors_by_code,
+        "samples": every.samples[:8],
         "rss_start": rss_start,
         "rss_end": rss_end,
         "rss_growth": {

@@ -118,10 +118,8 @@ def pick_cycle(
     """One cycle: publish, plan, map, try the grasps in order. A JSON-able report."""
     info = publisher.publish_file(image, frame_id=frame_id)
     reply = _plan_published(client, publisher.camera, info.frame_id, top_k=top_k, gripper=gripper)
+    # (An uncalibrated camera never gets here: a gripper in mm is refused with BadRequest.)
     report: dict[str, object] = {"frame_id": info.frame_id, "status": reply.status, "tried": []}
-    if not reply.calibrated:
-        report["error"] = f"camera {publisher.camera!r} is not calibrated: no grasp in mm"
-        return report
     part = reply.parts[0] if reply.parts else None
     tried: list[dict[str, object]] = []
     report["tried"] = tried

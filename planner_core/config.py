@@ -16,6 +16,13 @@ SegmentationMethod = Literal["background", "local", "otsu"]
 ClippedPartPolicy = Literal["error", "skip"]
 # Largest PlannerConfig.top_k: enough alternatives for any cell, and a bound on the reply size.
 MAX_TOP_K = 32
+# Largest Gripper.max_opening_px: far wider than any grasp in a camera frame (the opening only
+# bounds the contacts' distance, so it costs nothing; the bound keeps requests sane).
+MAX_OPENING_PX = 32768.0
+# Largest Gripper.finger_width_px and finger_thickness_px: a finger a sizeable part of the
+# largest frames across. Larger fingers would be sampled ever more coarsely (see
+# planner_core.collision.MAX_FINGER_SAMPLES) for no real gripper.
+MAX_FINGER_PX = 1024.0
 
 
 def _require(owner: str, name: str, value: object, ok: bool, requirement: str) -> None:
@@ -84,11 +91,12 @@ class Gripper(_FromDict):
     Parameters
     ----------
     max_opening_px : float
-        Largest jaw gap; contact pairs farther apart are rejected (reason ``"width"``). Default 220.
+        Largest jaw gap; contact pairs farther apart are rejected (reason ``"width"``). In
+        (0, 32768] (:data:`MAX_OPENING_PX`). Default 220.
     finger_width_px : float
-        Finger extent across the grasp axis. Default 24.
+        Finger extent across the grasp axis, in (0, 1024] (:data:`MAX_FINGER_PX`). Default 24.
     finger_thickness_px : float
-        Finger extent along the grasp axis, outward from the contact. Default 10.
+        Finger extent along the grasp axis, outward from the contact, in (0, 1024]. Default 10.
     """
 
     max_opening_px: float = 220.0
@@ -98,6 +106,14 @@ class Gripper(_FromDict):
     def __post_init__(self) -> None:
         for f in fields(self):
             _finite("Gripper", f.name, getattr(self, f.name), positive=True)
+        # Upper bounds: a request's gripper must not make the finger check unbounded.
+        for name, top in (
+            ("max_opening_px", MAX_OPENING_PX),
+            ("finger_width_px", MAX_FINGER_PX),
+            ("finger_thickness_px", MAX_FINGER_PX),
+        ):
+            value = getattr(self, name)
+            _require("Gripper", name, value, value <= top, f"must be <= {top:g}")
 
 
 @dataclass(frozen=True)

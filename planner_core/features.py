@@ -69,7 +69,7 @@ class OrientationTables:
         flat[i + 2 * w] = _SIN2[boundary.codes]
         return OrientationTables(summed_area(planes), w)
 
-    def box_moments(self, cx: IntArray, cy: IntArray, half: int | IntArray) -> FloatArray:
+    def box_moments(self, cx: IntArray, cy: IntArray, *, half: int | IntArray) -> FloatArray:
         """(M, 3) float64 sums of (indicator, cos 2theta, sin 2theta) over the boxes of half-side
         ``half`` centred on pixels (cx, cy), clipped to the crop."""
         t = self.table
@@ -84,10 +84,6 @@ class OrientationTables:
         v = t.ravel()[corners[:, :, None] + np.array([0, w, 2 * w])]
         box: FloatArray = (v[0] - v[1] - v[2] + v[3]).astype(np.float64)
         return box
-
-    def spread(self, cx: IntArray, cy: IntArray, half: int | IntArray) -> FloatArray:
-        """Circular std (rad) of normal orientation in boxes of half-side ``half`` at (cx, cy)."""
-        return spread_of(self.box_moments(cx, cy, half))
 
 
 def spread_of(box: FloatArray) -> FloatArray:

@@ -7,14 +7,17 @@ first transition is the paper's validity check for concave parts: the segment be
 contacts lies inside the part by construction, and a farther boundary across a gap (paper
 fig. 4, the invalid point) is never returned.
 
-The paper finds the transition by binary search over inside/outside. Here every sample of every
-ray is looked up at once: the sample positions are one small matrix product (origin and
+The paper finds the transition by binary search over inside/outside. Here the samples of many
+rays are looked up at once: the sample positions are one small matrix product (origin and
 direction times ``[1, t]``) and the lookups one ``cv2.remap`` (nearest pixel, outside the array
 = outside the part), so a batch of rays costs a handful of vectorised calls whatever their
 length, and the answer is exactly the first outside sample of the 0.5 px march (positions are
-float32; the answer and the sample before it are checked in float64). Both contacts are then
-put on the part's pixel edge by a second such lookup: 15 samples across the last 0.5 px bracket
-locate the crossing to 1/32 px, as four bisections would.
+float32; the answer and the sample before it are checked in float64). A lookup takes at most
+:data:`MAX_LOOKUP_SAMPLES` samples: a typical batch is one lookup; a larger one is marched in
+chunks of rays and, along them, in segments, only the rays not yet out going on to the next
+segment (the same samples, so the same answer). Both contacts are then put on the part's pixel
+edge by a second such lookup: 15 samples across the last 0.5 px bracket locate the crossing to
+1/32 px, as four bisections would.
 """
 
 from __future__ import annotations
@@ -45,73 +48,41 @@ _BACK_STEPS = np.arange(1, int(_BACK_PX * 2 * _EDGE_DIVISIONS) + 1) / (2.0 * _ED
 _PROBE_PX = 1.5
 # cv2.remap needs every side of the source and of the map below SHRT_MAX.
 _REMAP_MAX = 32766
-# Largest ratio of OpenCV's 5x5 chamfer distance (weights 1, 1.4, 2.1969) to the Euclidean
-# distance (measured: 1.0192); tests/planner_core/test_opposite.py checks it.
-CHAMFER5_MAX_RATIO = 1.02
-# Slack of a safe jump of 2*d_coarse: sqrt(2) for the coarse-to-fine bound (see DistanceMap)
-# plus sqrt(2) for the two samples' distances to their pixel centres.
-_SAFETY_PX = 2.0 * math.sqrt(2.0) + 1e-6
-_BLOCK = np.ones((2, 2), np.uint8)
+# Most samples (points) one lookup takes, in the ray search and in the finger check. A lookup
+# holds ~9 bytes a sample (float32 x and y, the uint8 result), so this bounds a batch's memory
+# (~40 MB) whatever the image, the part, the gripper or max_level; a typical 640x480 batch
+# (~50-200 rays of a few hundred samples) is one lookup. (The one exception: the rare ray
+# marched again in float64, see _checked, is looked up whole, at most ~4 samples a pixel of
+# the image's diagonal.) A module constant, so tests can shrink it.
+MAX_LOOKUP_SAMPLES = 1 << 22
+# Once a batch needs several lookups, each ray's march is looked up this many samples at
+# least at a time: fewer would cost more in per-call overhead than the samples saved.
+_MIN_SEGMENT = 256
+# Rows of points the numpy fallback of sample_nearest converts at a time (it holds ~40 bytes
+# a point: int64 indices and their clipped copies).
+_NUMPY_CHUNK = 1 << 20
 # How far inside an encoded value is: background 0, boundary codes 1, interior 2.
 _INSIDENESS = np.ones(256, np.int8)
 _INSIDENESS[BACKGROUND], _INSIDENESS[INTERIOR] = 0, 2
 
 
 @dataclass(frozen=True)
-class DistanceMap:
-    """A part mask as the opposite search reads it, with a lower bound of the distance out.
+class InsideMap:
+    """A part mask as the opposite search reads it.
 
     Attributes
     ----------
     inside : numpy.ndarray
-        HxW uint8, 1 on the part's pixels and 0 elsewhere: what the ray search samples. Pixels
-        outside the array count as outside.
-    step : numpy.ndarray
-        HxW float32: from each part pixel, how far a ray may jump without meeting an outside
-        pixel (px, >= 0), and -1 on every pixel outside the part. From a 2x-coarser grid (a
-        quarter of the work): the Euclidean distance transform of the 2x2-block minimum of the
-        mask (a coarse pixel is inside only when its four pixels are). For a pixel ``P`` in
-        coarse pixel ``L`` and any outside pixel ``o``, ``|P - o| >= 2 * d(L) - sqrt(2)``; a
-        jump of ``s`` from a sample whose pixel is ``P`` meets only pixels within
-        ``s + sqrt(2)`` of ``P``, hence the safe jump ``2 * d(L) - 2*sqrt(2)``. Empty (0x0)
-        unless built by :func:`inside_distance`: the ray search looks every sample up and
-        does not need it (an earlier search jumped by it; the bound stays for callers).
+        HxW uint8, 1 on the part's pixels and 0 elsewhere (a
+        :class:`~planner_core.segmentation.PartRegion` mask is one as it is). Pixels outside
+        the array count as outside.
     """
 
     inside: NDArray[np.uint8]
-    step: NDArray[np.float32]
-
-    @staticmethod
-    def of(mask: NDArray[np.uint8]) -> DistanceMap:
-        """The inside map of a mask (HxW uint8, nonzero on the part), without the distances."""
-        inside = cast("NDArray[np.uint8]", np.minimum(mask, 1).astype(np.uint8, copy=False))
-        return DistanceMap(inside, np.zeros((0, 0), np.float32))
-
-
-def inside_distance(mask: NDArray[np.uint8]) -> DistanceMap:
-    """Build the :class:`DistanceMap` of a part mask (HxW uint8, nonzero on the part), with
-    its safe-jump distances."""
-    inside = (mask != 0).astype(np.uint8)
-    h, w = inside.shape
-    # 2x2 block minimum: erode with a 2x2 kernel anchored top-left, keep every other pixel.
-    # (Outside the array counts as outside, so an odd last row or column is handled too.)
-    blocks = cv2.erode(
-        inside, _BLOCK, anchor=(0, 0), borderType=cv2.BORDER_CONSTANT, borderValue=0
-    )[::2, ::2]
-    # The 5x5 chamfer transform is deterministic (OpenCV's "precise" one varies in the last
-    # bits between calls) and fast; it overestimates the Euclidean distance by at most
-    # CHAMFER5_MAX_RATIO, which we divide out.
-    chamfer = cv2.distanceTransform(np.ascontiguousarray(blocks), cv2.DIST_L2, 5)
-    coarse = chamfer * np.float32(2.0 / CHAMFER5_MAX_RATIO) - np.float32(_SAFETY_PX)
-    fine = cv2.resize(
-        coarse, (2 * coarse.shape[1], 2 * coarse.shape[0]), interpolation=cv2.INTER_NEAREST
-    )[:h, :w]
-    step = np.where(inside != 0, np.maximum(fine, np.float32(0.0)), np.float32(-1.0))
-    return DistanceMap(inside, step.astype(np.float32))
 
 
 def sample_nearest(
-    image: NDArray[np.uint8], mx: F32Array, my: F32Array, outside: int
+    image: NDArray[np.uint8], mx: F32Array, my: F32Array, *, outside: int
 ) -> NDArray[np.uint8]:
     """Values of the pixels nearest to points (x = ``mx``, y = ``my``), ``outside`` off the array.
 
@@ -151,73 +122,106 @@ def sample_nearest(
             for a in range(0, rows, _REMAP_MAX)
         ]
         return cast("NDArray[np.uint8]", out[0] if len(out) == 1 else np.concatenate(out))
-    # Images too large for cv2.remap: the same lookup in numpy.
-    ix = np.rint(mx).astype(np.int64)
-    iy = np.rint(my).astype(np.int64)
-    off = (ix < 0) | (ix >= w) | (iy < 0) | (iy >= h)
-    values = image[np.clip(iy, 0, h - 1), np.clip(ix, 0, w - 1)]
-    values[off] = outside
+    # Images too large for cv2.remap: the same lookup in numpy, in chunks of rows (its
+    # temporaries are several times the points' size).
+    values = np.empty((rows, cols), np.uint8)
+    step = max(1, _NUMPY_CHUNK // max(cols, 1))
+    for a in range(0, rows, step):
+        ix = np.rint(mx[a : a + step]).astype(np.int64)
+        iy = np.rint(my[a : a + step]).astype(np.int64)
+        off = (ix < 0) | (ix >= w) | (iy < 0) | (iy >= h)
+        chunk = image[np.clip(iy, 0, h - 1), np.clip(ix, 0, w - 1)]
+        chunk[off] = outside
+        values[a : a + step] = chunk
     return values
 
 
-@functools.lru_cache(maxsize=64)
-def _basis(steps: tuple[float, ...]) -> F32Array:
+def lookup_points(
+    image: NDArray[np.uint8], coefficients: F32Array, basis: F32Array, *, outside: int
+) -> NDArray[np.uint8]:
+    """:func:`sample_nearest` at the points ``coefficients[i] @ basis``, in lookups of at most
+    :data:`MAX_LOOKUP_SAMPLES` points.
+
+    Parameters
+    ----------
+    image : numpy.ndarray
+        HxW uint8.
+    coefficients : numpy.ndarray
+        (2, N, K) float32: row ``j`` of ``coefficients[0]`` (``[1]``) times ``basis`` is the x
+        (y) of the S points of item ``j`` (a ray, a finger).
+    basis : numpy.ndarray
+        (K, S) float32, C-contiguous.
+    outside : int
+        The value of points whose nearest pixel is off the array.
+
+    Returns
+    -------
+    numpy.ndarray
+        (N, S) uint8. Chunking the items changes nothing: each point is the same product.
+    """
+    _, n, k = coefficients.shape
+    s = basis.shape[1]
+    rows = max(1, MAX_LOOKUP_SAMPLES // max(s, 1))
+    if n <= rows:
+        p = coefficients.reshape(2 * n, k) @ basis
+        return sample_nearest(image, p[:n], p[n:], outside=outside)
+    out = np.empty((n, s), np.uint8)
+    for a in range(0, n, rows):
+        c = coefficients[:, a : a + rows]
+        m = c.shape[1]
+        p = c.reshape(2 * m, k) @ basis
+        out[a : a + m] = sample_nearest(image, p[:m], p[m:], outside=outside)
+    return out
+
+
+def _basis(steps: FloatArray) -> F32Array:
     """(2, S) float32 rows ``[1, t]``: one matrix product with ``[[x, dx], [y, dy]]`` rows
     gives every point ``origin + t * direction`` of every ray."""
-    b = np.ones((2, len(steps)), np.float32)
+    b = np.ones((2, steps.size), np.float32)
     b[1] = steps
     b.setflags(write=False)
     return b
 
 
-def _points(
-    origin: FloatArray, direction: FloatArray, basis: F32Array
-) -> tuple[F32Array, F32Array]:
-    """(N, S) float32 x and y of ``origin + t * direction`` for (2, N) origins and directions
-    and the t of ``basis`` (see :func:`_basis`)."""
-    n = origin.shape[1]
-    a = np.empty((2, n, 2), np.float32)
+def _coefficients(origin: FloatArray, direction: FloatArray) -> F32Array:
+    """(2, N, 2) float32 ``[[x, dx], [y, dy]]`` of (2, N) origins and directions: times a
+    :func:`_basis` they give the rays' points (see :func:`lookup_points`)."""
+    a = np.empty((2, origin.shape[1], 2), np.float32)
     a[:, :, 0], a[:, :, 1] = origin, direction
-    p = a.reshape(2 * n, 2) @ basis
-    return p[:n], p[n:]
+    return a
 
 
-@functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=16)
 def _steps(k: int) -> tuple[FloatArray, F32Array]:
     """The first ``k`` sample distances of the 0.5 px march, with the basis for the 2 px
-    behind the origin (``_BACK_STEPS``) followed by the march."""
+    behind the origin (``_BACK_STEPS``) followed by the march. (A few parts' lengths are
+    kept: each is ~16 bytes a sample.)"""
     steps = np.arange(1, k + 1, dtype=np.float64) * MIN_STEP_PX
     steps.setflags(write=False)
-    return steps, _basis(tuple(np.concatenate([-_BACK_STEPS, steps]).tolist()))
+    return steps, _basis(np.concatenate([-_BACK_STEPS, steps]))
 
 
-def _march_length(dmap: DistanceMap, max_t_px: float) -> int:
+def _march_length(dmap: InsideMap, max_t_px: float) -> int:
     """How many 0.5 px samples are worth examining: up to ``max_t_px``, and no farther than a
     ray from any pixel can stay on the array (beyond it every sample is outside)."""
     h, w = dmap.inside.shape
     return int(min(max_t_px, math.hypot(h, w) + 1.0) / MIN_STEP_PX) + 1
 
 
-def _exits(
-    dmap: DistanceMap,
-    origin: FloatArray,
-    direction: FloatArray,
-    steps: FloatArray,
-    inside: NDArray[np.uint8],
-) -> FloatArray:
+def _first_out(inside: NDArray[np.uint8], steps: FloatArray) -> FloatArray:
     """The first outside sample of each ray given its (N, S) inside lookups at ``steps``
-    (see :func:`_checked`)."""
-    n = origin.shape[1]
+    (inf: none)."""
+    n = inside.shape[0]
     if inside.shape[1] == 0:
         return np.full(n, np.inf)
     # The first 0 of each row is the exit; a row without one never left.
     first = inside.argmin(axis=1)
     t: FloatArray = np.where(inside[np.arange(n), first] == 0, steps[first], np.inf)
-    return _checked(dmap, origin, direction, steps, t)
+    return t
 
 
 def _checked(
-    dmap: DistanceMap, origin: FloatArray, direction: FloatArray, steps: FloatArray, t: FloatArray
+    dmap: InsideMap, origin: FloatArray, direction: FloatArray, steps: FloatArray, t: FloatArray
 ) -> FloatArray:
     """Exits ``t`` of a float32 march, checked in float64.
 
@@ -227,119 +231,118 @@ def _checked(
     them), and the rare ray where they disagree is marched again in float64.
     """
     found = np.isfinite(t)
-    # The exit and the sample before it, rounded in float64 (exact integers in float32).
-    pair = np.where(found, t, MIN_STEP_PX) - np.array([[0.0], [MIN_STEP_PX]])
-    pos = np.rint(origin[:, None, :] + pair * direction[:, None, :]).astype(np.float32)
-    check = sample_nearest(dmap.inside, pos[0], pos[1], 0)
-    sound = (check[0] == 0) & ((pair[1] <= 0) | (check[1] != 0))
+    # The exit and the sample before it (columns), rounded in float64 (exact integers in
+    # float32), in chunks of rays.
+    pair = np.where(found, t, MIN_STEP_PX)[:, None] - np.array([0.0, MIN_STEP_PX])
+    check = np.empty(pair.shape, np.uint8)
+    rows = max(1, MAX_LOOKUP_SAMPLES // 2)
+    for a in range(0, t.size, rows):
+        p = pair[a : a + rows]
+        px = np.rint(origin[0, a : a + rows, None] + p * direction[0, a : a + rows, None])
+        py = np.rint(origin[1, a : a + rows, None] + p * direction[1, a : a + rows, None])
+        check[a : a + rows] = sample_nearest(
+            dmap.inside, px.astype(np.float32), py.astype(np.float32), outside=0
+        )
+    sound = (check[:, 0] == 0) & ((pair[:, 1] <= 0) | (check[:, 1] != 0))
     bad = (found & ~sound).nonzero()[0]
-    if bad.size:
-        bx = np.rint(origin[0, bad, None] + steps * direction[0, bad, None])
-        by = np.rint(origin[1, bad, None] + steps * direction[1, bad, None])
-        out = sample_nearest(dmap.inside, bx.astype(np.float32), by.astype(np.float32), 0) == 0
+    # In chunks of rays: the float64 positions take four times a float32 lookup's bytes.
+    rows = max(1, MAX_LOOKUP_SAMPLES // (4 * max(steps.size, 1)))
+    for a in range(0, bad.size, rows):
+        b = bad[a : a + rows]
+        bx = np.rint(origin[0, b, None] + steps * direction[0, b, None])
+        by = np.rint(origin[1, b, None] + steps * direction[1, b, None])
+        out = sample_nearest(dmap.inside, bx.astype(np.float32), by.astype(np.float32), outside=0)
+        out = out == 0
         j = out.argmax(axis=1)
-        t[bad] = np.where(out[np.arange(bad.size), j], steps[j], np.inf)
+        t[b] = np.where(out[np.arange(b.size), j], steps[j], np.inf)
     return t
+
+
+def _columns(basis: F32Array, a: int, b: int) -> F32Array:
+    """Columns ``a:b`` of a basis, C-contiguous like a whole one (so that the matrix product
+    takes the same path and gives the same float32 points)."""
+    return np.ascontiguousarray(basis[:, a:b])
+
+
+def _march_segments(
+    dmap: InsideMap, coefficients: F32Array, steps: FloatArray, both: F32Array
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`_march` of a chunk of rays (their (2, M, 2) coefficients) small enough that its
+    first lookup fits in :data:`MAX_LOOKUP_SAMPLES`: the 2 px behind and the start of the
+    march, then segment after segment, for the rays not yet out only. A segment is as long as
+    the budget allows for the rays left, so few rays go far in few lookups."""
+    nb, k = _BACK_STEPS.size, steps.size
+    m = coefficients.shape[1]
+    ahead = min(k, max(_MIN_SEGMENT, MAX_LOOKUP_SAMPLES // m - nb), _REMAP_MAX - 1 - nb)
+    inside = lookup_points(dmap.inside, coefficients, _columns(both, 0, nb + ahead), outside=0)
+    t_back = _back(inside[:, :nb])
+    t = _first_out(inside[:, nb:], steps[:ahead])
+    done = ahead
+    alive = np.isinf(t).nonzero()[0]
+    while alive.size and done < k:
+        size = min(k - done, max(_MIN_SEGMENT, MAX_LOOKUP_SAMPLES // alive.size), _REMAP_MAX - 1)
+        basis = _columns(both, nb + done, nb + done + size)
+        inside = lookup_points(dmap.inside, coefficients[:, alive], basis, outside=0)
+        t_seg = _first_out(inside, steps[done : done + size])
+        t[alive] = t_seg
+        alive = alive[np.isinf(t_seg)]
+        done += size
+    return t_back, t
 
 
 def _march(
-    dmap: DistanceMap, origin: FloatArray, direction: FloatArray, k: int
-) -> tuple[NDArray[np.uint8], FloatArray]:
-    """The inside lookups at ``_BACK_STEPS`` behind each origin, and the first outside sample
-    of the march ``t = 0.5, 1, ..., 0.5*k`` ahead (inf: none), from one lookup of every
-    sample. (A coarse-to-fine march on an eroded mask was tried: its extra calls cost more
-    than the samples it saves, at any batch size.)"""
+    dmap: InsideMap, origin: FloatArray, direction: FloatArray, k: int
+) -> tuple[FloatArray, FloatArray]:
+    """The part's edge behind each origin (see :func:`_back`) and the first outside sample of
+    the march ``t = 0.5, 1, ..., 0.5*k`` ahead (inf: none).
+
+    A batch whose samples fit in :data:`MAX_LOOKUP_SAMPLES` is one lookup of every sample;
+    a larger one goes in chunks of rays, each marched in segments (:func:`_march_segments`).
+    Either way the points are the same products, so the answer is the same. (A coarse-to-fine
+    march on an eroded mask was tried: its extra calls cost more than the samples it saves, at
+    any batch size.)
+    """
     steps, both = _steps(k)
     nb = _BACK_STEPS.size
-    mx, my = _points(origin, direction, both)
-    inside = sample_nearest(dmap.inside, mx, my, 0)
-    return inside[:, :nb], _exits(dmap, origin, direction, steps, inside[:, nb:])
+    n = origin.shape[1]
+    coefficients = _coefficients(origin, direction)
+    if n * (nb + k) <= MAX_LOOKUP_SAMPLES and nb + k < _REMAP_MAX:
+        p = coefficients.reshape(2 * n, 2) @ both
+        inside = sample_nearest(dmap.inside, p[:n], p[n:], outside=0)
+        t_back, t = _back(inside[:, :nb]), _first_out(inside[:, nb:], steps)
+    else:
+        t_back, t = np.empty(n), np.empty(n)
+        rows = max(1, MAX_LOOKUP_SAMPLES // (nb + min(k, _MIN_SEGMENT)))
+        for a in range(0, n, rows):
+            t_back[a : a + rows], t[a : a + rows] = _march_segments(
+                dmap, coefficients[:, a : a + rows], steps, both
+            )
+    return t_back, _checked(dmap, origin, direction, steps, t)
 
 
-def first_exit(
-    dmap: DistanceMap,
-    x: FloatArray,
-    y: FloatArray,
-    dx: FloatArray,
-    dy: FloatArray,
-    *,
-    max_t_px: float,
-) -> FloatArray:
-    """Distance along each ray to its first sample outside the part.
-
-    Parameters
-    ----------
-    dmap : DistanceMap
-        The part (see :func:`inside_distance` or :meth:`DistanceMap.of`). Pixels off the array
-        count as outside.
-    x, y : numpy.ndarray
-        (N,) float64 ray origins (px), on part pixels.
-    dx, dy : numpy.ndarray
-        (N,) float64 unit directions.
-    max_t_px : float
-        Give up beyond this distance.
-
-    Returns
-    -------
-    numpy.ndarray
-        (N,) float64 ``t`` (a multiple of 0.5) of the first outside sample ``round(origin +
-        t*direction)`` of the 0.5 px march, or ``inf`` when none lies within ``max_t_px``.
-    """
-    origin, direction = np.array([x, y]), np.array([dx, dy])
-    t = _march(dmap, origin, direction, _march_length(dmap, max_t_px))[1]
-    t[t > max_t_px] = np.inf
-    return t
-
-
-_EDGE_BASIS = _basis(tuple(_EDGE_STEPS.tolist()))
+_EDGE_BASIS = _basis(_EDGE_STEPS)
 
 
 def _crossing(
-    dmap: DistanceMap,
+    dmap: InsideMap,
     origin: FloatArray,
     direction: FloatArray,
     t_in: FloatArray,
     width: float | FloatArray,
 ) -> FloatArray:
-    """:func:`edge_crossing` for (2, N) origins and directions, brackets ``t_in + [0, width]``."""
-    mx, my = _points(origin + t_in * direction, width * direction, _EDGE_BASIS)
-    inside = sample_nearest(dmap.inside, mx, my, 0)
+    """Where each ray crosses the part's pixel edge in the bracket ``t_in + [0, width]`` (on
+    the part at ``t_in``, off it at ``t_in + width``), for (2, N) origins and directions.
+
+    15 nearest-pixel lookups 1/16 of the bracket apart; the crossing is the middle of the
+    sub-bracket where the first outside point is: the boundary between the last inside pixel
+    square and the first outside one, to 1/32 px for a 0.5 px bracket (four bisections).
+    """
+    coefficients = _coefficients(origin + t_in * direction, width * direction)
+    inside = lookup_points(dmap.inside, coefficients, _EDGE_BASIS, outside=0)
     # Index of the first outside point, or the bracket's end (t_out) if all are inside.
     first = np.where(inside.all(axis=1), _EDGE_DIVISIONS - 1, inside.argmin(axis=1))
     crossing: FloatArray = t_in + width * ((first + 0.5) / _EDGE_DIVISIONS)
     return crossing
-
-
-def edge_crossing(
-    dmap: DistanceMap,
-    x: FloatArray,
-    y: FloatArray,
-    dx: FloatArray,
-    dy: FloatArray,
-    t_in: FloatArray,
-    t_out: FloatArray,
-) -> FloatArray:
-    """Where each ray crosses the part's pixel edge between an inside and an outside sample.
-
-    Samples ``[t_in, t_out]`` (``t_in`` on the part, ``t_out`` off it) at 15 points 1/16 of the
-    bracket apart with nearest-pixel lookups and takes the middle of the sub-bracket where the
-    first outside point is: the crossing of the boundary between the last inside pixel square
-    and the first outside one, to 1/32 px for a 0.5 px bracket (what four bisections give).
-
-    Parameters
-    ----------
-    dmap : DistanceMap
-    x, y, dx, dy : numpy.ndarray
-        (N,) float64 ray origins and unit directions.
-    t_in, t_out : numpy.ndarray
-        (N,) float64 bracket along each ray.
-
-    Returns
-    -------
-    numpy.ndarray
-        (N,) float64 ``t`` of the crossing.
-    """
-    return _crossing(dmap, np.array([x, y]), np.array([dx, dy]), t_in, t_out - t_in)
 
 
 def _back(inside: NDArray[np.uint8]) -> FloatArray:
@@ -353,6 +356,9 @@ def _back(inside: NDArray[np.uint8]) -> FloatArray:
     return t
 
 
+_PROBE_BASIS = _basis(np.array([_PROBE_PX, -_PROBE_PX]))
+
+
 def inward_sign(
     encoded: NDArray[np.uint8], x: FloatArray, y: FloatArray, nx: FloatArray, ny: FloatArray
 ) -> NDArray[np.int8]:
@@ -363,25 +369,25 @@ def inward_sign(
     the normal does not resolve) give 0: no opposite point is sought there. Probes off the
     array count as background.
     """
-    mx, my = _points(np.array([x, y]), np.array([nx, ny]), _PROBE_BASIS)
-    score = _INSIDENESS[sample_nearest(encoded, mx, my, BACKGROUND)]
+    coefficients = _coefficients(np.array([x, y]), np.array([nx, ny]))
+    probes = lookup_points(encoded, coefficients, _PROBE_BASIS, outside=BACKGROUND)
+    score = _INSIDENESS[probes]
     sign: NDArray[np.int8] = np.sign(score[:, 0] - score[:, 1]).astype(np.int8)
     return sign
 
 
-_PROBE_BASIS = _basis((_PROBE_PX, -_PROBE_PX))
-
-
 def opposite_contacts(
-    dmap: DistanceMap, origin: FloatArray, direction: FloatArray, *, max_t_px: float
+    dmap: InsideMap, origin: FloatArray, direction: FloatArray, *, max_t_px: float
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Both contacts of every ray at once: the part's edge behind the origin, :func:`first_exit`
-    and the :func:`edge_crossing` after the exit, from one lookup for the 2 px behind and the
-    march ahead and one for the edge.
+    """Both contacts of every ray at once: the part's edge behind the origin, the first exit
+    of the 0.5 px march and the edge crossing just before it, in lookups of at most
+    :data:`MAX_LOOKUP_SAMPLES` samples (one for the 2 px behind and the march of a typical
+    batch, one for the edge).
 
     Parameters
     ----------
-    dmap : DistanceMap
+    dmap : InsideMap
+        The part. Pixels off the array count as outside.
     origin : numpy.ndarray
         (2, N) float64 first contacts (boundary pixel centres; rows x, y), px.
     direction : numpy.ndarray
@@ -395,13 +401,13 @@ def opposite_contacts(
         (N,) float64 distance back along ``-direction`` to the part's edge; nan if not within
         2 px.
     t_exit : numpy.ndarray
-        (N,) float64 first outside sample of the 0.5 px march (inf: none within max_t_px).
+        (N,) float64 ``t`` (a multiple of 0.5) of the first outside sample ``round(origin +
+        t*direction)`` of the 0.5 px march; inf when none lies within ``max_t_px``.
     t_edge : numpy.ndarray
-        (N,) float64 the edge crossing in ``[t_exit - 0.5, t_exit]``; meaningless where
-        ``t_exit`` is inf.
+        (N,) float64 where the ray crosses the part's pixel edge in ``[t_exit - 0.5, t_exit]``,
+        to 1/32 px; meaningless where ``t_exit`` is inf.
     """
-    back, t_exit = _march(dmap, origin, direction, _march_length(dmap, max_t_px))
-    t_back = _back(back)
+    t_back, t_exit = _march(dmap, origin, direction, _march_length(dmap, max_t_px))
     t_exit[t_exit > max_t_px] = np.inf
     t_in = np.where(np.isfinite(t_exit), t_exit - MIN_STEP_PX, 0.0)
     return t_back, t_exit, _crossing(dmap, origin, direction, t_in, MIN_STEP_PX)

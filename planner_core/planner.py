@@ -24,12 +24,7 @@ from planner_core.features import (
     spread_of,
 )
 from planner_core.image import as_grey
-from planner_core.opposite import (
-    EDGE_RESOLUTION_PX,
-    DistanceMap,
-    inward_sign,
-    opposite_contacts,
-)
+from planner_core.opposite import EDGE_RESOLUTION_PX, InsideMap, inward_sign, opposite_contacts
 from planner_core.quadtree import IntArray, Root, Windows
 from planner_core.ranking import distinct_best
 from planner_core.result import (
@@ -39,8 +34,9 @@ from planner_core.result import (
     Part,
     PlanResult,
     Point,
-    Status,
     Timing,
+    plan_status,
+    sum_levels,
 )
 from planner_core.sampling import LevelPlan, level_plan
 from planner_core.segmentation import PartRegion, segment
@@ -60,8 +56,6 @@ FloatArray = NDArray[np.float64]
 _LEVELS_PER_BATCH = 2
 # Opposite points closer than this along the ray mean a sliver thinner than a pixel.
 _MIN_THICKNESS_PX = 1.0
-# The ray search needs the part's inside map only, not the safe-jump distances.
-_NO_DISTANCES = np.zeros((0, 0), np.float32)
 # 16 unit directions over a half turn, for the part's extent (see _reach_px).
 _DIRECTIONS = np.array([np.cos(np.arange(16) * math.pi / 16), np.sin(np.arange(16) * math.pi / 16)])
 # The defaults, validated once (both are frozen).
@@ -75,7 +69,7 @@ class _PartContext:
 
     region: PartRegion
     encoded: NDArray[np.uint8]
-    inside: DistanceMap
+    inside: InsideMap
     tables: OrientationTables
     origin: tuple[int, int]
     root: Root
@@ -180,7 +174,7 @@ def _score(
     box = ctx.tables.box_moments(
         centres[0],
         centres[1],
-        np.concatenate([half[f], half[f], np.full(2 * k, NORMAL_HALF_PX)]),
+        half=np.concatenate([half[f], half[f], np.full(2 * k, NORMAL_HALF_PX)]),
     )
     spread = spread_of(box[: 2 * k])
     curvature = 0.5 * (spread[:k] + spread[k:])
@@ -204,7 +198,7 @@ def _score(
             np.concatenate([p1[:, check], p2[:, check]], axis=1)
             + np.array([[ctx.origin[0]], [ctx.origin[1]]]),
             np.concatenate([-uc, uc], axis=1),
-            gripper,
+            gripper=gripper,
         )
         tol = config.collision_tolerance_px
         reason[check[(hits[:m] > tol) | (hits[m:] > tol)]] = Reason.COLLISION
@@ -230,14 +224,16 @@ def _context(region: PartRegion, config: PlannerConfig) -> _PartContext:
         region=region,
         encoded=boundary.encoded,
         # The region's mask is 1 on the part and 0 elsewhere: the inside map as it is.
-        inside=DistanceMap(mask, _NO_DISTANCES),
+        inside=InsideMap(mask),
         tables=OrientationTables.of(boundary),
         origin=origin,
         root=root,
         centroid=(region.centroid_xy[0] - ox, region.centroid_xy[1] - oy),
         radius_px=math.sqrt(region.area_px / math.pi),
         max_t_px=_reach_px(region) + 2.0,
-        plan=level_plan(boundary.xs, boundary.ys, root, mask.shape, config.max_level),
+        plan=level_plan(
+            boundary.xs, boundary.ys, root=root, shape=mask.shape, max_level=config.max_level
+        ),
         xy=xy,
         rays=rays,
         clear=sign != 0,
@@ -298,7 +294,7 @@ class _Pool:
 
     rows: list[tuple[_Scored, IntArray, int]]
 
-    def ranked(self, ctx: _PartContext, k: int, min_separation_px: float) -> tuple[Grasp, ...]:
+    def ranked(self, ctx: _PartContext, *, k: int, min_separation_px: float) -> tuple[Grasp, ...]:
         """Up to ``k`` distinct grasps, best first (see :mod:`planner_core.ranking`)."""
         if not self.rows:
             return ()
@@ -309,7 +305,7 @@ class _Pool:
         which = np.concatenate([np.full(a.size, j) for j, (_, a, _) in enumerate(self.rows)])
         at = np.concatenate([a for _, a, _ in self.rows])
         out = []
-        for i in distinct_best(costs, p1, p2, k, min_separation_px).tolist():
+        for i in distinct_best(costs, p1, p2, k=k, min_separation_px=min_separation_px).tolist():
             s, _, level = self.rows[int(which[i])]
             out.append(_grasp(ctx, s, int(at[i]), level))
         return tuple(out)
@@ -391,7 +387,7 @@ def _plan_part(
             else:
                 if accepted.size:
                     pool.rows.append((scored, accepted, level))
-                    ranked = pool.ranked(ctx, top_k, gripper.finger_width_px)
+                    ranked = pool.ranked(ctx, k=top_k, min_separation_px=gripper.finger_width_px)
                 found = len(ranked) >= top_k
             n_windows = windows[j]
             levels.append(
@@ -473,21 +469,6 @@ def _emit_level(trace: TraceObserver, ctx: _PartContext, s: _Scored, stats: Leve
     )
 
 
-def _sum_levels(parts: list[Part]) -> tuple[LevelStats, ...]:
-    """Per-level sums over parts."""
-    out: dict[int, list[float]] = {}
-    for part in parts:
-        for s in part.levels:
-            acc = out.setdefault(s.level, [0, 0, 0, 0.0])
-            acc[0] += s.windows
-            acc[1] += s.candidates
-            acc[2] += s.accepted
-            acc[3] += s.time_ms
-    return tuple(
-        LevelStats(lv, int(a[0]), int(a[1]), int(a[2]), a[3]) for lv, a in sorted(out.items())
-    )
-
-
 def plan_grasp(
     image: NDArray[np.uint8],
     *,
@@ -537,7 +518,8 @@ def plan_grasp(
     grey = as_grey(image)
     seg = segment(grey, config)
     t1 = time.perf_counter()
-    obstacle_maps: dict[Gripper, ObstacleMap] = {}
+    # One map for every part and gripper: lookups off it are free, so no gripper needs a margin.
+    obstacles = ObstacleMap.of(seg.obstacles)
     parts = []
     for region in seg.parts:
         g = gripper if isinstance(gripper, Gripper) else gripper(region.centroid_xy)
@@ -545,18 +527,14 @@ def plan_grasp(
             raise InvalidConfigError(
                 "plan_grasp", "gripper", g, f"the function gave no Gripper for part {region.index}"
             )
-        if g not in obstacle_maps:
-            obstacle_maps[g] = ObstacleMap.of(seg.obstacles, g)
-        parts.append(_plan_part(region, obstacle_maps[g], g, config, trace))
+        parts.append(_plan_part(region, obstacles, g, config, trace))
     parts.sort(key=lambda p: (p.grasp is None, p.grasp.cost if p.grasp else 0.0, p.index))
-    best = parts[0].grasp if parts else None
-    status: Status = "no_part" if not parts else ("ok" if best is not None else "no_grasp")
     t2 = time.perf_counter()
     result = PlanResult(
-        status=status,
-        grasp=best,
+        status=plan_status(parts),
+        grasp=parts[0].grasp if parts else None,
         parts=tuple(parts),
-        levels=_sum_levels(parts),
+        levels=sum_levels(parts),
         timing=Timing((t1 - t0) * 1e3, (t2 - t1) * 1e3, (t2 - t0) * 1e3),
     )
     if trace is not None:

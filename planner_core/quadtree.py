@@ -98,6 +98,10 @@ def expand(
 ) -> Windows:
     """Split every kept window of ``parent`` (or the root, if None) into four; keep mixed ones.
 
+    The reference implementation of the expansion, level by level as the paper describes it:
+    the planner finds every level's kept windows at once from the boundary pixels
+    (:func:`~planner_core.sampling.level_plan`), and the tests check that the two agree.
+
     Parameters
     ----------
     parent : Windows or None

@@ -17,7 +17,7 @@ IntArray = NDArray[np.int64]
 
 
 def contact_separation(
-    p1: FloatArray, p2: FloatArray, q1: tuple[float, float], q2: tuple[float, float]
+    p1: FloatArray, p2: FloatArray, *, q1: tuple[float, float], q2: tuple[float, float]
 ) -> FloatArray:
     """Separation (px) of grasps ``(p1, p2)`` from one grasp ``(q1, q2)``.
 
@@ -43,7 +43,7 @@ def contact_separation(
 
 
 def distinct_best(
-    cost: FloatArray, p1: FloatArray, p2: FloatArray, k: int, min_separation_px: float
+    cost: FloatArray, p1: FloatArray, p2: FloatArray, *, k: int, min_separation_px: float
 ) -> IntArray:
     """Greedy choice of up to ``k`` cheapest grasps that are pairwise distinct.
 
@@ -72,7 +72,9 @@ def distinct_best(
         i = int(remaining[0])
         chosen.append(i)
         rest = remaining[1:]
-        sep = contact_separation(p1[rest], p2[rest], (p1[i, 0], p1[i, 1]), (p2[i, 0], p2[i, 1]))
+        sep = contact_separation(
+            p1[rest], p2[rest], q1=(p1[i, 0], p1[i, 1]), q2=(p2[i, 0], p2[i, 1])
+        )
         # Candidates too close to the one taken can never be taken: drop them now.
         remaining = rest[sep >= min_separation_px]
     return np.array(chosen, np.int64)

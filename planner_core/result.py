@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Collection, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -201,6 +202,41 @@ class Part:
         return out
 
 
+def sum_levels(parts: Iterable[Part]) -> tuple[LevelStats, ...]:
+    """Per-level sums over parts (windows, candidates, accepted and time), by level.
+
+    Parameters
+    ----------
+    parts : iterable of Part
+
+    Returns
+    -------
+    tuple of LevelStats
+        One per level any part examined, in increasing level order: what
+        :attr:`PlanResult.levels` holds.
+    """
+    out: dict[int, list[float]] = {}
+    for part in parts:
+        for s in part.levels:
+            acc = out.setdefault(s.level, [0, 0, 0, 0.0])
+            acc[0] += s.windows
+            acc[1] += s.candidates
+            acc[2] += s.accepted
+            acc[3] += s.time_ms
+    return tuple(
+        LevelStats(lv, int(a[0]), int(a[1]), int(a[2]), a[3]) for lv, a in sorted(out.items())
+    )
+
+
+def plan_status(parts: Sequence[Part]) -> Status:
+    """The :attr:`PlanResult.status` of parts ordered best first (as :attr:`PlanResult.parts`):
+    ``"no_part"`` without parts, ``"ok"`` when the first has a grasp (parts with a grasp come
+    first), else ``"no_grasp"``."""
+    if not parts:
+        return "no_part"
+    return "ok" if parts[0].grasp is not None else "no_grasp"
+
+
 @dataclass(frozen=True)
 class Timing:
     """Where the time went, milliseconds."""
@@ -244,6 +280,32 @@ class PlanResult:
             if p.index == index:
                 return p
         raise KeyError(f"no part with index {index}; have {sorted(p.index for p in self.parts)}")
+
+    def restricted_to(self, indices: Collection[int]) -> PlanResult:
+        """The result with only the parts whose stable ``index`` is in ``indices``.
+
+        The kept parts stay in their order (best first); ``grasp`` is the first kept part's,
+        ``levels`` their sums (:func:`sum_levels`) and ``status`` what :func:`plan_status`
+        gives for them (``"no_part"`` when none is kept), as if the planner had found only
+        them; ``timing`` is unchanged (the plan's cost). Indices of no part are ignored.
+
+        Parameters
+        ----------
+        indices : collection of int
+            Stable part indices (:attr:`Part.index`).
+
+        Returns
+        -------
+        PlanResult
+        """
+        kept = tuple(p for p in self.parts if p.index in indices)
+        return PlanResult(
+            status=plan_status(kept),
+            grasp=kept[0].grasp if kept else None,
+            parts=kept,
+            levels=sum_levels(kept),
+            timing=self.timing,
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able dict: status, grasp, parts, levels and timing_ms."""

@@ -36,15 +36,6 @@ class Samples:
     def __len__(self) -> int:
         return int(self.x.size)
 
-    @staticmethod
-    def concat(parts: list[Samples]) -> Samples:
-        """The samples of several levels, in order (window indices stay per level)."""
-        return Samples(
-            np.concatenate([p.x for p in parts]),
-            np.concatenate([p.y for p in parts]),
-            np.concatenate([p.window for p in parts]),
-        )
-
 
 def _line_pixels(
     start: IntArray, stop: IntArray, fixed: IntArray
@@ -66,6 +57,10 @@ def midline_samples(
     encoded: NDArray[np.uint8], windows: Windows, seen: NDArray[np.bool_]
 ) -> Samples:
     """Boundary pixels on the midlines of ``windows`` not yet in ``seen``.
+
+    The reference implementation of midline sampling, one level at a time: the planner takes
+    every level's samples at once from :func:`level_plan`, and the tests check that the two
+    agree (with :func:`~planner_core.quadtree.expand` for the windows).
 
     Parameters
     ----------
@@ -129,10 +124,6 @@ class LevelPlan:
     starts: IntArray
     cells: IntArray
 
-    def level(self, level: int) -> IntArray:
-        """Boundary-pixel indices of the first contacts of ``level``."""
-        return self.order[self.starts[level] : self.starts[level + 1]]
-
     def window_counts(self, first: int, last: int) -> list[int]:
         """Number of kept windows (cells holding boundary) of levels ``first..last``."""
         out = []
@@ -163,7 +154,7 @@ def _grid_cells(max_level: int) -> tuple[IntArray, FloatArray, IntArray]:
 
 
 def level_plan(
-    xs: IntArray, ys: IntArray, root: Root, shape: tuple[int, int], max_level: int
+    xs: IntArray, ys: IntArray, *, root: Root, shape: tuple[int, int], max_level: int
 ) -> LevelPlan:
     """The :class:`LevelPlan` of a part's boundary pixels.
 

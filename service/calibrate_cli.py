@@ -1,7 +1,8 @@
 """``grasp-calibrate IMAGE --board COLSxROWS --square-mm S``: a camera's table mapping.
 
 Finds the checkerboard, fits the mapping, prints the reprojection error and writes the
-``[cameras.NAME]`` snippet for the service TOML (to stdout, or ``--out FILE``).
+``[cameras.NAME]`` snippet for the service TOML (to stdout, or ``--out FILE``; with ``--json``
+stdout carries the figures as JSON and the snippet goes only to ``--out``).
 """
 
 from __future__ import annotations

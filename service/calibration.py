@@ -27,9 +27,15 @@ from numpy.typing import NDArray
 from quadgrasp_client.errors import ProtocolError
 from quadgrasp_client.protocol import check_name
 
-from service.errors import ConfigError
+from service.errors import ConfigError, GraspServiceError
 
 FloatArray = NDArray[np.float64]
+
+
+class UnmappablePointError(GraspServiceError, ValueError):
+    """A point the mapping cannot take to the other plane: beyond its horizon (the plane's
+    image there is behind the camera), or where the mapping degenerates."""
+
 
 # Half the step of the numerical Jacobian for the local scale, px.
 _SCALE_STEP_PX = 0.5
@@ -46,6 +52,24 @@ def _matrix(owner: str, value: Any, shape: tuple[int, ...]) -> FloatArray:
     if not np.isfinite(arr).all():
         raise ConfigError(owner, "must be finite numbers")
     return arr
+
+
+def _intrinsics(value: Any) -> FloatArray:
+    """A camera matrix K, or ConfigError."""
+    k = _matrix("camera_matrix", value, (3, 3))
+    if not (k[0, 0] > 0 and k[1, 1] > 0 and np.array_equal(k[2], [0.0, 0.0, 1.0])):
+        raise ConfigError(
+            "camera_matrix", "must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]], fx, fy > 0"
+        )
+    return k
+
+
+def _coefficients(value: Any) -> FloatArray:
+    """Distortion coefficients as a flat float64 array, or ConfigError."""
+    try:
+        return np.asarray(value, np.float64).ravel()
+    except (TypeError, ValueError) as exc:
+        raise ConfigError("dist_coeffs", f"must be numbers: {exc}") from exc
 
 
 def _points(points: Any) -> FloatArray:
@@ -86,18 +110,24 @@ class TableMapping:
             raise ConfigError("table_from_image", "is singular: it must map pixels onto a plane")
         if h[2, 2] == 0.0:
             raise ConfigError("table_from_image", "its last element must not be 0")
-        object.__setattr__(self, "table_from_image", h / h[2, 2])
+        # Image y runs down and table Y up (Z up to the camera): a right-handed table frame
+        # mirrors the image, so the Jacobian's determinant, whose sign is that of det(H)
+        # wherever w > 0, is negative. A positive one would mirror every angle and region.
+        if det > 0.0:
+            raise ConfigError(
+                "table_from_image",
+                "gives a left-handed table frame (seen from the camera, Y must be a quarter "
+                "turn anticlockwise from X, e.g. X along the image's right and Y up it)",
+            )
+        # Scaled by a positive factor only: the sign of the projective w is what tells the
+        # points in front of the camera (w > 0, see from_camera) from those beyond the horizon.
+        object.__setattr__(self, "table_from_image", h / abs(h[2, 2]))
         if self.camera_matrix is None:
             if self.dist_coeffs is not None:
                 raise ConfigError("dist_coeffs", "needs camera_matrix")
         else:
-            k = _matrix("camera_matrix", self.camera_matrix, (3, 3))
-            if not (k[0, 0] > 0 and k[1, 1] > 0 and np.array_equal(k[2], [0.0, 0.0, 1.0])):
-                raise ConfigError(
-                    "camera_matrix", "must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]], fx, fy > 0"
-                )
-            object.__setattr__(self, "camera_matrix", k)
-            d = np.zeros(5) if self.dist_coeffs is None else np.asarray(self.dist_coeffs, float)
+            object.__setattr__(self, "camera_matrix", _intrinsics(self.camera_matrix))
+            d = np.zeros(5) if self.dist_coeffs is None else _coefficients(self.dist_coeffs)
             if d.ndim != 1 or d.size not in (4, 5, 8, 12, 14):
                 raise ConfigError("dist_coeffs", f"must have 4, 5, 8, 12 or 14 values, got {d}")
             object.__setattr__(self, "dist_coeffs", _matrix("dist_coeffs", d, d.shape))
@@ -132,7 +162,7 @@ class TableMapping:
         frame : str
             The table frame's name.
         """
-        k = _matrix("camera_matrix", camera_matrix, (3, 3))
+        k = _intrinsics(camera_matrix)
         rvec = _matrix("camera_from_table_rvec", camera_from_table_rvec, (3,))
         tvec = _matrix("camera_from_table_tvec_mm", camera_from_table_tvec_mm, (3,))
         rot, _ = cv2.Rodrigues(rvec)
@@ -147,7 +177,7 @@ class TableMapping:
         return TableMapping(
             np.asarray(np.linalg.inv(image_from_table), np.float64),
             camera_matrix=k,
-            dist_coeffs=None if dist_coeffs is None else np.asarray(dist_coeffs, np.float64),
+            dist_coeffs=None if dist_coeffs is None else _coefficients(dist_coeffs),
             pose=(rvec, tvec),
             frame=frame,
         )
@@ -207,16 +237,23 @@ class TableMapping:
         return np.asarray(out, np.float64).reshape(-1, 2)
 
     def to_table(self, points_px: Any) -> FloatArray:
-        """Image points (N, 2) px -> table points (N, 2) mm."""
+        """Image points (N, 2) px -> table points (N, 2) mm.
+
+        Raises UnmappablePointError for a point beyond the mapping's horizon (w <= 0: the ray
+        through that pixel never meets the table in front of the camera).
+        """
         pts = self.undistort(points_px)
         h = np.column_stack([pts, np.ones(len(pts))]) @ self.table_from_image.T
-        return np.asarray(h[:, :2] / h[:, 2:], np.float64)
+        return _dehomogenise(h, _points(points_px), "image point", "px")
 
     def to_image(self, points_mm: Any) -> FloatArray:
-        """Table points (N, 2) mm -> image points (N, 2) px (distortion applied)."""
+        """Table points (N, 2) mm -> image points (N, 2) px (distortion applied).
+
+        Raises UnmappablePointError for a table point the camera cannot see (behind it).
+        """
         pts = _points(points_mm)
         h = np.column_stack([pts, np.ones(len(pts))]) @ np.linalg.inv(self.table_from_image).T
-        ideal = h[:, :2] / h[:, 2:]
+        ideal = _dehomogenise(h, pts, "table point", "mm")
         if self.camera_matrix is None or len(pts) == 0:
             return np.asarray(ideal, np.float64)
         rays = np.column_stack([ideal, np.ones(len(ideal))]) @ np.linalg.inv(self.camera_matrix).T
@@ -235,7 +272,14 @@ class TableMapping:
         e = _SCALE_STEP_PX
         m = self.to_table([(x + e, y), (x - e, y), (x, y + e), (x, y - e)])
         jac = np.column_stack([m[0] - m[1], m[2] - m[3]]) / (2 * e)
-        return 1.0 / math.sqrt(abs(float(np.linalg.det(jac))))
+        area = abs(float(np.linalg.det(jac)))
+        scale = 1.0 / math.sqrt(area) if area > 0.0 else math.inf
+        if not (math.isfinite(scale) and scale > 0.0):
+            raise UnmappablePointError(
+                f"the table mapping degenerates at image point ({x:.1f}, {y:.1f}) px "
+                f"(local scale {scale} px/mm)"
+            )
+        return scale
 
     def grasp_in_table(self, grasp: Mapping[str, Any]) -> dict[str, Any]:
         """A reply's pixel grasp (``p1``, ``p2`` as [x, y]) in table mm.
@@ -257,3 +301,16 @@ class TableMapping:
             "angle_rad": float(math.atan2(d[1], d[0]) % math.pi),
             "width_mm": float(math.hypot(d[0], d[1])),
         }
+
+
+def _dehomogenise(h: FloatArray, pts: FloatArray, what: str, unit: str) -> FloatArray:
+    """(N, 3) homogeneous -> (N, 2), or UnmappablePointError naming the first point with w <= 0."""
+    w = h[:, 2]
+    bad = ~(np.isfinite(h).all(axis=1) & (w > 0.0))
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise UnmappablePointError(
+            f"{what} ({pts[i, 0]:.1f}, {pts[i, 1]:.1f}) {unit} is beyond the table mapping's "
+            "horizon: the camera does not see the table there"
+        )
+    return np.asarray(h[:, :2] / w[:, None], np.float64)

@@ -53,8 +53,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mcap", help="record every plan to this MCAP file")
     p.add_argument(
         "--check-config",
-        action="store_true",
-        help="validate the configuration, print it as JSON and exit",
+        nargs="?",
+        const=True,
+        default=False,
+        metavar="FILE",
+        help="validate the configuration (--config, or this FILE), print it as JSON and exit",
     )
     p.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
     return p
@@ -82,7 +85,12 @@ def load_config(args: argparse.Namespace) -> ServiceConfig:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point: 0 after a clean shutdown, 2 on a configuration error."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if isinstance(args.check_config, str):
+        if args.config is not None and args.config != Path(args.check_config):
+            parser.error("--check-config FILE and --config name two different files")
+        args.config = Path(args.check_config)
     logging.basicConfig(level=args.log_level.upper(), format=LOG_FORMAT, stream=sys.stderr)
     try:
         config = load_config(args)

@@ -15,7 +15,8 @@ cell = "cell0"
 prefix = "quadgrasp"
 service_id = "svc-<hostname>-<pid>"   # default
 workers = 2                        # threads answering queries (each plans one at a time)
-processes = 0                      # planner processes (0: plan in the worker threads)
+processes = 0                      # planner processes (0: plan in the worker threads);
+                                   # they take frames through /dev/shm (docker/README.md)
 queue_depth = 16                   # queries waiting beyond that are answered "busy"
 frames_per_camera = 8              # frames kept per camera for frame_id lookups
 max_frame_bytes = 67108864         # 64 MiB

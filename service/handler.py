@@ -17,7 +17,7 @@ from quadgrasp_client.errors import ProtocolError
 from quadgrasp_client.protocol import PROTOCOL_VERSION, PartSelector, PlanRequest
 
 from planner_core import PlannerConfig, PlannerError, plan_grasp
-from service.calibration import TableMapping
+from service.calibration import TableMapping, UnmappablePointError
 from service.config import ServiceConfig
 from service.decode import decode_frame
 from service.errors import RequestError
@@ -40,7 +40,7 @@ def _planner_settings(
         overrides["top_k"] = req.top_k
     try:
         return gripper, PlannerConfig.from_dict(overrides)
-    except (PlannerError, TypeError) as exc:
+    except (PlannerError, TypeError, OverflowError) as exc:
         raise RequestError("bad_request", str(exc)) from exc
 
 
@@ -69,13 +69,23 @@ def plan_reply(
     """Plan and build the planner part of a reply: the result dict, in the table frame, the
     requested part kept. Shared by the service and the replay's verification.
 
-    Raises PlannerError, or RequestError (``part_not_found``, ``bad_request``).
+    Raises PlannerError, or RequestError: ``part_not_found``; ``bad_request`` (millimetres
+    asked of an uncalibrated camera, a table point the camera cannot see); ``bad_image`` (a
+    part beyond the horizon of the camera's table mapping: the calibration does not fit).
     """
-    result = plan_grasp(image, gripper=gripper.for_planner(mapping), config=config, trace=trace)
-    reply = result.to_dict()
-    describe_in_table(reply, mapping=mapping, gripper=gripper)
-    if part is not None:
-        select_part(reply, part, mapping=mapping)
+    try:
+        result = plan_grasp(image, gripper=gripper.for_planner(mapping), config=config, trace=trace)
+        if trace is not None and gripper.mm:
+            # The recording draws each part's fingers as they were planned.
+            trace.bundle.part_grippers = {
+                p.index: gripper.at(mapping, p.centroid) for p in result.parts
+            }
+        if part is not None:
+            result = select_part(result, part, mapping=mapping)
+        reply = result.to_dict()
+        describe_in_table(reply, mapping=mapping, gripper=gripper)
+    except UnmappablePointError as exc:
+        raise RequestError("bad_image", f"camera's table mapping: {exc}") from exc
     return reply
 
 
@@ -94,8 +104,8 @@ def prepare_plan(
 ) -> PlanJob:
     """Parse and check a plan query and find its frame (cheap: no pixel is touched).
 
-    Raises RequestError: ``bad_request``, ``too_large``, ``bad_image``, ``unknown_camera`` or
-    ``frame_not_found``.
+    Raises RequestError: ``bad_request`` (also a gripper in mm for an uncalibrated camera),
+    ``too_large``, ``bad_image``, ``unknown_camera`` or ``frame_not_found``.
     """
     t0 = time.perf_counter()
     try:
@@ -121,8 +131,9 @@ def execute_plan(
 ) -> PlanOutcome:
     """Decode the frame, plan, build the reply dict (and the recording bundle if ``record``).
 
-    Never raises for a bad frame or a planner refusal: those come back as ``error``
-    (``bad_image``, ``too_large``, ``planner_error``), with the bundle of what was planned.
+    Never raises for a bad frame or a refusal: those come back as ``error`` (``bad_image``,
+    ``too_large``, ``planner_error``, ``part_not_found``, ``bad_request`` for millimetres the
+    camera's mapping cannot give), with the bundle of what was planned.
     """
     t0 = time.perf_counter()
     req, frame = job.request, job.frame
@@ -205,7 +216,8 @@ def finish_plan(outcome: PlanOutcome, *, sinks: BundleSink | None) -> tuple[byte
     if outcome.error is not None:
         raise RequestError(*outcome.error, recorded=recorded)
     assert outcome.reply is not None
-    return json.dumps(outcome.reply).encode(), outcome.reply
+    # NaN or infinity would not be JSON: refuse to send it (a bug if it ever happens).
+    return json.dumps(outcome.reply, allow_nan=False).encode(), outcome.reply
 
 
 def handle_plan(
@@ -232,7 +244,7 @@ def handle_plan(
     ------
     RequestError
         With the wire code: ``bad_request``, ``unknown_camera``, ``frame_not_found``,
-        ``bad_image``, ``too_large`` or ``planner_error``.
+        ``bad_image``, ``too_large``, ``planner_error`` or ``part_not_found``.
     """
     job = prepare_plan(payload, attachment, store=store, config=config)
     outcome = execute_plan(job, config=config, record=sinks is not None, sequence=sequence)

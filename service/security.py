@@ -48,7 +48,7 @@ from typing import Any, Literal, get_args
 
 from quadgrasp_client.errors import ProtocolError, QuadgraspError
 from quadgrasp_client.protocol import Keys, check_name
-from quadgrasp_client.session import Credentials
+from quadgrasp_client.session import Credentials, SessionConfigError, pem_file
 
 from service.errors import ConfigError
 
@@ -100,12 +100,9 @@ def _pem(where: str, value: object) -> Path:
     if not isinstance(value, Path):
         raise ConfigError(where, f"must be a file path, got {value!r}")
     try:
-        head = value.read_bytes()[:65536]
-    except OSError as exc:
-        raise ConfigError(where, f"cannot read {str(value)!r}: {exc.strerror}") from exc
-    if b"-----BEGIN " not in head:
-        raise ConfigError(where, f"{str(value)!r} is not a PEM file")
-    return value
+        return pem_file("PEM file", value)
+    except SessionConfigError as exc:
+        raise ConfigError(where, str(exc)) from exc
 
 
 def _strings(where: str, value: object) -> tuple[str, ...]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -31,17 +32,33 @@ class GripperSpec:
     px: Gripper
     mm: Mapping[str, float] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        for k, v in self.mm.items():
+            if k not in GRIPPER_MM_FIELDS:
+                raise RequestError(
+                    "bad_request", f"unknown gripper size {k!r}; in mm: {GRIPPER_MM_FIELDS}"
+                )
+            ok = isinstance(v, int | float) and not isinstance(v, bool)
+            if not (ok and math.isfinite(v) and v > 0):
+                raise RequestError(
+                    "bad_request", f"request.gripper.{k} must be a finite number > 0, got {v!r}"
+                )
+        object.__setattr__(self, "mm", {k: float(v) for k, v in self.mm.items()})
+
     @staticmethod
     def from_request(sizes: Mapping[str, Any]) -> GripperSpec:
         """From ``request.gripper`` (RequestError ``bad_request`` if a value is invalid)."""
-        mm = {k: v for k, v in sizes.items() if k in GRIPPER_MM_FIELDS}
-        for k, v in mm.items():
-            if isinstance(v, bool) or not isinstance(v, int | float) or not v > 0:
-                raise RequestError("bad_request", f"request.gripper.{k} must be > 0, got {v!r}")
+        mm: dict[str, float] = {}
+        for k, v in sizes.items():
+            if k in GRIPPER_MM_FIELDS:
+                try:
+                    mm[k] = float(v) if not isinstance(v, bool) else math.nan
+                except (TypeError, ValueError, OverflowError):
+                    mm[k] = math.nan  # refused below, naming the field
         px = {k: v for k, v in sizes.items() if k not in GRIPPER_MM_FIELDS}
         try:
-            return GripperSpec(Gripper.from_dict(px), {k: float(v) for k, v in mm.items()})
-        except (PlannerError, TypeError) as exc:
+            return GripperSpec(Gripper.from_dict(px), mm)
+        except (PlannerError, TypeError, OverflowError) as exc:
             raise RequestError("bad_request", str(exc)) from exc
 
     @property
@@ -58,7 +75,14 @@ class GripperSpec:
         scale = mapping.px_per_mm_at(point_px)
         sizes = self.px.to_dict()
         sizes.update({k.replace("_mm", "_px"): v * scale for k, v in self.mm.items()})
-        return Gripper(**sizes)
+        try:
+            return Gripper(**sizes)
+        except PlannerError as exc:
+            raise RequestError(
+                "bad_request",
+                f"the gripper in mm at image point ({point_px[0]:.1f}, {point_px[1]:.1f}), "
+                f"{scale:.3f} px/mm: {exc}",
+            ) from exc
 
     def for_planner(self, mapping: TableMapping | None) -> Gripper | Callable[[Point], Gripper]:
         """What ``plan_grasp(gripper=...)`` takes: the pixel gripper, or one per part centroid."""
@@ -72,14 +96,6 @@ class GripperSpec:
             )
         return lambda point_px: self.at(mapping, point_px)
 
-    def to_dict(self) -> dict[str, float]:
-        """The sizes as the request gave them (px fields with defaults, plus the mm ones)."""
-        d = {k: float(v) for k, v in self.px.to_dict().items()}
-        for k in self.mm:
-            d.pop(k.replace("_mm", "_px"), None)
-        d.update(self.mm)
-        return d
-
 
 def describe_in_table(
     reply: dict[str, Any], *, mapping: TableMapping | None, gripper: GripperSpec
@@ -90,7 +106,8 @@ def describe_in_table(
     ``gripper_units`` (``"px"`` or ``"mm"``) and ``grasp_in_table`` (None when uncalibrated or
     no grasp). Each part of a calibrated camera also gets ``gripper_px`` (the pixel gripper
     planned with), ``px_per_mm`` (the local scale at its centroid), ``grasp_in_table`` and
-    ``grasps_in_table`` (parallel to ``grasps``); an uncalibrated camera's parts stay as the
+    ``grasps_in_table`` (parallel to ``grasps``, or to ``[grasp]`` when there is no
+    ``grasps``: top_k 1); an uncalibrated camera's parts stay as the
     planner gave them, in pixels.
     """
     reply["calibrated"] = mapping is not None

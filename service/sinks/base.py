@@ -86,6 +86,13 @@ class PlanBundle:
     reply: dict[str, Any] | None = None
     error: tuple[str, str] | None = None
     log_line: tuple[str, str, str] | None = None
+    # The pixel gripper of each part when it differs from context.gripper (a gripper in mm,
+    # converted at each part's centroid).
+    part_grippers: dict[int, Gripper] = field(default_factory=dict)
+
+    def gripper_of(self, part_index: int) -> Gripper:
+        """The pixel gripper part ``part_index`` was planned with."""
+        return self.part_grippers.get(part_index, self.context.gripper)
 
 
 class Writer(Protocol):

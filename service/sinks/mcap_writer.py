@@ -439,7 +439,7 @@ def result_annotations(bundle: PlanBundle) -> ImageAnnotations:
         if grasp is None:
             texts.append(_text(centroid[0], centroid[1], f"part {index}: no grasp"))
             continue
-        points.extend(_grasp_shapes(grasp, ctx.gripper))
+        points.extend(_grasp_shapes(grasp, bundle.gripper_of(index)))
         texts.append(
             _text(
                 grasp.center[0] + 6.0,

@@ -228,7 +228,7 @@ class RerunWriter:
 
     def _log_choice(self, bundle: PlanBundle) -> None:
         """The chosen grasp of each part, with both finger rectangles."""
-        rec, gripper = self._rec, bundle.context.gripper
+        rec = self._rec
         rec.reset_time()
         rec.set_time("frame", sequence=bundle.context.frame_id)
         rec.set_time("query", sequence=bundle.context.sequence)
@@ -243,7 +243,9 @@ class RerunWriter:
             u = d / max(float(np.hypot(*d)), 1e-9)
             strips = [np.array([g.p1, g.p2])]
             for contact, out in ((g.p1, -u), (g.p2, u)):
-                corners = finger_corners(contact, (float(out[0]), float(out[1])), gripper)
+                corners = finger_corners(
+                    contact, (float(out[0]), float(out[1])), bundle.gripper_of(choice.part_index)
+                )
                 strips.append(np.vstack([corners, corners[:1]]))
             rec.log(
                 path,

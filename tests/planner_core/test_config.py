@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +17,9 @@ from planner_core import (
     PlannerError,
     plan_grasp,
 )
+from planner_core.config import MAX_FINGER_PX, MAX_OPENING_PX
+
+SCHEMAS = Path(__file__).resolve().parents[2] / "docs" / "schemas"
 
 
 def test_defaults_are_documented_values() -> None:
@@ -33,6 +38,31 @@ def test_gripper_rejects_bad_sizes(field: str, value: object) -> None:
         Gripper(**{field: value})  # type: ignore[arg-type]
     assert field in str(info.value)
     assert isinstance(info.value, PlannerError)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "top"),
+    [
+        ("max_opening_px", 32768.5, 32768),
+        ("max_opening_px", 1e9, 32768),
+        ("finger_width_px", 1024.01, 1024),
+        ("finger_width_px", 3000, 1024),
+        ("finger_thickness_px", 3000, 1024),
+    ],
+)
+def test_gripper_rejects_sizes_above_the_maximum(field: str, value: float, top: int) -> None:
+    with pytest.raises(InvalidConfigError, match=f"{field}.*<= {top}"):
+        Gripper(**{field: value})
+
+
+def test_gripper_maximums_are_allowed_and_match_the_request_schema() -> None:
+    g = Gripper(max_opening_px=MAX_OPENING_PX, finger_width_px=1024, finger_thickness_px=1024)
+    assert (g.finger_width_px, g.finger_thickness_px) == (MAX_FINGER_PX, MAX_FINGER_PX)
+    schema = json.loads((SCHEMAS / "plan_request.schema.json").read_text("utf-8"))
+    props = schema["properties"]["gripper"]["properties"]
+    assert props["max_opening_px"]["maximum"] == MAX_OPENING_PX
+    assert props["finger_width_px"]["maximum"] == MAX_FINGER_PX
+    assert props["finger_thickness_px"]["maximum"] == MAX_FINGER_PX
 
 
 @pytest.mark.parametrize(

@@ -11,7 +11,7 @@ import pytest
 from planner_core import PlannerConfig
 from planner_core import segmentation as seg
 from planner_core.encoding import encode_part
-from planner_core.opposite import DistanceMap, first_exit, sample_nearest
+from planner_core.opposite import InsideMap, opposite_contacts, sample_nearest
 from planner_core.quadtree import Root, Windows, expand, summed_area
 from planner_core.sampling import level_plan, midline_samples
 from planner_core.scenes import SHAPE_NAMES, make_part, render_scene
@@ -41,7 +41,7 @@ def _march(mask: np.ndarray, x: float, y: float, dx: float, dy: float, t_max: fl
 
 
 @pytest.mark.parametrize("seed", range(4))
-def test_first_exit_is_exactly_the_plain_march(seed: int) -> None:
+def test_opposite_exit_is_exactly_the_plain_march(seed: int) -> None:
     mask = _blobs(seed)
     rng = np.random.default_rng(seed)
     ys, xs = np.nonzero(mask)
@@ -50,7 +50,7 @@ def test_first_exit_is_exactly_the_plain_march(seed: int) -> None:
     ang[:60] = rng.integers(0, 8, 60) * (math.pi / 4)  # axis-aligned and diagonal: ties
     x, y = xs[pick].astype(float), ys[pick].astype(float)
     dx, dy = np.cos(ang), np.sin(ang)
-    got = first_exit(DistanceMap.of(mask), x, y, dx, dy, max_t_px=120)
+    got = opposite_contacts(InsideMap(mask), np.array([x, y]), np.array([dx, dy]), max_t_px=120)[1]
     want = [_march(mask, *a, t_max=120) for a in zip(x, y, dx, dy, strict=True)]
     np.testing.assert_array_equal(got, want)
 
@@ -64,18 +64,18 @@ def test_sample_nearest_matches_numpy_on_every_path() -> None:
     ix, iy = np.rint(mx).astype(int), np.rint(my).astype(int)
     off = (ix < 0) | (ix >= 50) | (iy < 0) | (iy >= 40)
     want = np.where(off, 0, img[np.clip(iy, 0, 39), np.clip(ix, 0, 49)])
-    np.testing.assert_array_equal(sample_nearest(img, mx, my, 0), want)
+    np.testing.assert_array_equal(sample_nearest(img, mx, my, outside=0), want)
     # More rows than cv2.remap takes at once: chunked.
     rows = 33000
     bx = np.tile(mx[:1, :2], (rows, 1))
     by = np.tile(my[:1, :2], (rows, 1))
-    got = sample_nearest(img, bx, by, 0)
+    got = sample_nearest(img, bx, by, outside=0)
     np.testing.assert_array_equal(got, np.tile(want[:1, :2], (rows, 1)))
     # An image too wide for cv2.remap: the numpy lookup.
     wide = np.zeros((2, 33000), np.uint8)
     wide[1, 32990] = 7
     got = sample_nearest(
-        wide, np.array([[32990.4, 5.0]], np.float32), np.array([[1.0, 1.0]], np.float32), 9
+        wide, np.array([[32990.4, 5.0]], np.float32), np.array([[1.0, 1.0]], np.float32), outside=9
     )
     assert got.tolist() == [[7, 0]]
 
@@ -88,13 +88,13 @@ def test_level_plan_is_expand_and_midline_sampling(seed: int) -> None:
     ys, xs = np.nonzero(boundary.encoded)
     root = Root.around((int(xs.min()), int(ys.min()), int(np.ptp(xs)) + 1, int(np.ptp(ys)) + 1))
     table = summed_area(((boundary.encoded != 0) & (boundary.encoded != 255)).astype(np.float32))
-    plan = level_plan(boundary.xs, boundary.ys, root, shape, 6)
+    plan = level_plan(boundary.xs, boundary.ys, root=root, shape=shape, max_level=6)
     seen = np.zeros(shape, bool)
     windows: Windows | None = None
     for level in range(1, 7):
         windows = expand(windows, root=root, count_table=table, shape=shape)
         samples = midline_samples(boundary.encoded, windows, seen)
-        got = plan.level(level)
+        got = plan.order[plan.starts[level] : plan.starts[level + 1]]
         np.testing.assert_array_equal(boundary.xs[got], samples.x)
         np.testing.assert_array_equal(boundary.ys[got], samples.y)
         assert plan.window_counts(level, level) == [len(windows)]

@@ -30,7 +30,7 @@ SCHEMAS = Path(__file__).resolve().parents[2] / "docs" / "schemas"
 
 def _separation(a: Any, b: Any) -> float:
     """Separation of two Grasps (see planner_core.ranking)."""
-    return float(contact_separation(np.array([a.p1]), np.array([a.p2]), b.p1, b.p2)[0])
+    return float(contact_separation(np.array([a.p1]), np.array([a.p2]), q1=b.p1, q2=b.p2)[0])
 
 
 def _tray() -> np.ndarray:
@@ -212,13 +212,14 @@ def test_parts_with_alternatives_validate_against_the_reply_schema() -> None:
 def test_contact_separation_matches_mirrored_grasps() -> None:
     p1 = np.array([[0.0, 0.0], [100.0, 0.0], [0.0, 30.0]])
     p2 = np.array([[100.0, 0.0], [0.0, 0.0], [100.0, 30.0]])
-    sep = contact_separation(p1, p2, (0.0, 0.0), (100.0, 0.0))
+    sep = contact_separation(p1, p2, q1=(0.0, 0.0), q2=(100.0, 0.0))
     # The same grasp, its mirror image, and one slid 30 px sideways.
     np.testing.assert_allclose(sep, [0.0, 0.0, 30.0])
     # One finger moved, the other not: the larger displacement counts.
-    assert contact_separation(np.array([[0.0, 0.0]]), np.array([[100.0, 40.0]]), (0, 0), (100, 0))[
-        0
-    ] == pytest.approx(40.0)
+    moved = contact_separation(
+        np.array([[0.0, 0.0]]), np.array([[100.0, 40.0]]), q1=(0, 0), q2=(100, 0)
+    )
+    assert moved[0] == pytest.approx(40.0)
 
 
 def test_distinct_best_is_greedy_with_ties_in_order() -> None:
@@ -227,7 +228,7 @@ def test_distinct_best_is_greedy_with_ties_in_order() -> None:
     p2 = p1 + np.array([50.0, 0.0])
     # 1 (cost 0.1, first of the tie), then 2 (the tie, far away); 3 and 0 are within 20 px of
     # 1; then 4.
-    assert distinct_best(cost, p1, p2, 5, 20.0).tolist() == [1, 2, 4]
-    assert distinct_best(cost, p1, p2, 2, 20.0).tolist() == [1, 2]
-    assert distinct_best(cost, p1, p2, 5, 1.0).tolist() == [1, 2, 3, 0, 4]
-    assert distinct_best(cost[:0], p1[:0], p2[:0], 3, 1.0).tolist() == []
+    assert distinct_best(cost, p1, p2, k=5, min_separation_px=20.0).tolist() == [1, 2, 4]
+    assert distinct_best(cost, p1, p2, k=2, min_separation_px=20.0).tolist() == [1, 2]
+    assert distinct_best(cost, p1, p2, k=5, min_separation_px=1.0).tolist() == [1, 2, 3, 0, 4]
+    assert distinct_best(cost[:0], p1[:0], p2[:0], k=3, min_separation_px=1.0).tolist() == []

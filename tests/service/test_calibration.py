@@ -218,7 +218,17 @@ def test_grasp_in_table_angle_is_about_the_table_normal() -> None:
             },
             "fx, fy > 0",
         ),
-        ({"table_from_image": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "frame": "a/b"}, "frame"),
+        ({"table_from_image": [[1, 0, 0], [0, -1, 0], [0, 0, 1]], "frame": "a/b"}, "frame"),
+        ({"table_from_image": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}, "left-handed"),
+        (
+            {
+                "camera_matrix": [[800, 0, 320], [0, 800, 240], [0, 0, 1]],
+                "dist_coeffs": ["a", 0, 0, 0],
+                "camera_from_table_rvec": [math.pi, 0, 0],
+                "camera_from_table_tvec_mm": [0, 0, 500],
+            },
+            "dist_coeffs",
+        ),
     ],
 )
 def test_bad_mappings_are_config_errors(table: dict[str, object], match: str) -> None:
@@ -236,7 +246,7 @@ def test_calibrate_refuses_a_bad_square() -> None:
     [
         ("[cameras.cam0]\ntable_from_image = [[1, 0], [0, 1]]\n", r"cameras\.cam0"),
         ("[cameras.cam0]\nframe = 'table'\n", "give either"),
-        ('[cameras."bad/name"]\ntable_from_image = [[1,0,0],[0,1,0],[0,0,1]]\n', "camera name"),
+        ('[cameras."bad/name"]\ntable_from_image = [[1,0,0],[0,-1,0],[0,0,1]]\n', "camera name"),
         ("cameras = 3\n", "tables"),
     ],
 )

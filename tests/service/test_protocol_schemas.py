@@ -529,3 +529,13 @@ def test_v_true_is_refused_by_decoder() -> None:
     assert not schema_accepts("plan_request", req(v=True))
     with pytest.raises(ProtocolError):
         PlanRequest.from_json(req(v=True))
+
+
+def test_top_k_limit_is_the_planners() -> None:
+    """The client cannot import planner_core, so it has its own copy of the top_k limit."""
+    from quadgrasp_client.protocol import MAX_TOP_K
+
+    from planner_core.config import MAX_TOP_K as PLANNER_MAX_TOP_K
+
+    assert MAX_TOP_K == PLANNER_MAX_TOP_K
+    assert schema("plan_request")["properties"]["top_k"]["maximum"] == MAX_TOP_K

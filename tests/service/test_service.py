@@ -418,6 +418,16 @@ def test_check_config(tmp_path: Path) -> None:
         )
         assert out.returncode == 2, text
         assert fragment in out.stderr, (text, out.stderr)
+    # The file may also be given to --check-config itself.
+    short = subprocess.run(
+        [sys.executable, "-m", "service", "--check-config", str(good)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert short.returncode == 0, short.stderr
+    assert json.loads(short.stdout)["cell"] == "press-3"
 
 
 def test_planner_processes_give_the_same_answers(tmp_path: Path) -> None:

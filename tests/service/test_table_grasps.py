@@ -11,8 +11,15 @@ import numpy as np
 import pytest
 from quadgrasp_client import BadRequest, GraspClient, PartNotFound, PartSelector, ProtocolError
 
+from planner_core import Gripper, PlannerConfig
 from service.calibration import TableMapping
+from service.config import ServiceConfig
+from service.errors import RequestError
+from service.frames import FrameStore
+from service.handler import plan_reply, prepare_plan
 from service.replay import read_plans, verify
+from service.sinks.base import PlanContext, PlanRecorder
+from service.table import GripperSpec
 from tests.conftest import ServiceProcess, start_service_in
 from tests.service.tabletop import (
     disc_shader,
@@ -204,3 +211,61 @@ def test_calibrated_session_replays_bit_for_bit(
     assert plans[1].reply is not None
     assert plans[1].reply["grasp_in_table"] is not None
     assert verify(tmp_path / "s.mcap") == 0
+
+
+def test_recording_draws_each_parts_own_fingers(camera: TableMapping, image: np.ndarray) -> None:
+    """With a gripper in mm, each part's recorded gripper is the one it was planned with."""
+    recorder = PlanRecorder(
+        PlanContext(camera="cam0", frame_id=0, stamp_ns=0, image=image, gripper=Gripper())
+    )
+    reply = plan_reply(
+        image,
+        gripper=GripperSpec.from_request(GRIPPER_MM),
+        config=PlannerConfig(),
+        mapping=camera,
+        part=None,
+        trace=recorder,
+    )
+    bundle = recorder.bundle
+    for part in reply["parts"]:
+        assert bundle.gripper_of(part["index"]).to_dict() == part["gripper_px"]
+    assert len({bundle.gripper_of(p["index"]) for p in reply["parts"]}) == 2
+
+
+def test_a_mapping_whose_horizon_crosses_the_image_is_a_typed_error() -> None:
+    """Parts beyond the horizon cannot be mapped: bad_image naming it, never NaN in a reply."""
+    # w = -0.01 y + 1: the horizon is the row y = 100; the part below it is beyond.
+    beyond = TableMapping(np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, -0.01, 1.0]]))
+    img = np.full((240, 320), 40, np.uint8)
+    img[140:200, 100:220] = 200
+    spec = GripperSpec.from_request({})
+    with pytest.raises(RequestError, match="horizon") as excinfo:
+        plan_reply(img, gripper=spec, config=PlannerConfig(), mapping=beyond, part=None)
+    assert excinfo.value.code == "bad_image"
+    with pytest.raises(RequestError, match="horizon") as excinfo:
+        plan_reply(
+            np.full((240, 320), 40, np.uint8),
+            gripper=spec,
+            config=PlannerConfig(),
+            mapping=beyond,
+            part=PartSelector("near_mm", (0.0, 500.0)),
+        )
+    assert excinfo.value.code == "bad_request"
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [
+        {"v": 1, "camera": "cam0", "part": {"near_px": [10**400, 1]}},
+        {"v": 1, "camera": "cam0", "gripper": {"max_opening_mm": 10**400}},
+        {"v": 1, "camera": "cam0", "gripper": {"max_opening_px": 10**400}},
+        {"v": 1, "camera": "cam0", "config": {"accept_cost": 10**400}},
+        {"v": 1, "camera": "cam0", "gripper": {"finger_width_mm": True}},
+    ],
+)
+def test_huge_or_odd_numbers_are_bad_requests(payload: dict[str, object], tmp_path: Path) -> None:
+    """A 400-digit JSON integer is valid JSON but no size: a bad_request, never internal."""
+    cfg = ServiceConfig(cameras={"cam0": overhead_camera()})
+    with pytest.raises(RequestError) as excinfo:
+        prepare_plan(json.dumps(payload).encode(), None, store=FrameStore(2), config=cfg)
+    assert excinfo.value.code == "bad_request"

@@ -156,6 +156,14 @@ def _json_object(data: bytes | bytearray | memoryview, what: str, limit: int) ->
     return value
 
 
+def _finite(x: float) -> bool:
+    """A finite number within float range (a 400-digit JSON integer is not)."""
+    try:
+        return math.isfinite(x)
+    except OverflowError:
+        return False
+
+
 def _no_constant(name: str) -> Any:
     """Refuse NaN and Infinity, which are not JSON."""
     raise ProtocolError(f"{name} is not valid JSON")
@@ -316,7 +324,7 @@ class PartSelector:
         if not (isinstance(v, tuple) and len(v) == n):
             raise ProtocolError(f"request.part.{self.kind} needs {n} numbers, got {v!r}"[:200])
         for x in v:
-            if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x):
+            if isinstance(x, bool) or not isinstance(x, int | float) or not _finite(x):
                 raise ProtocolError(f"request.part.{self.kind} must be finite numbers"[:200])
         if self.kind == "index" and not (isinstance(v[0], int) and 0 <= v[0] <= 1_000_000):
             raise ProtocolError("request.part index must be an integer in [0, 1000000]")

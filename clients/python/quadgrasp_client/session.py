@@ -25,7 +25,7 @@ class SessionConfigError(QuadgraspError, ValueError):
     """The TLS settings or credentials of a session are unusable (the message names which)."""
 
 
-def _pem_file(what: str, path: object) -> Path:
+def pem_file(what: str, path: object) -> Path:
     """``path`` as a Path if it is a readable PEM file, else SessionConfigError."""
     if not isinstance(path, str | Path) or not str(path):
         raise SessionConfigError(f"{what}: expected a file path, got {path!r}")
@@ -74,15 +74,15 @@ class TlsClientSettings:
         object.__setattr__(
             self,
             "root_ca_certificate",
-            _pem_file("tls root_ca_certificate", self.root_ca_certificate),
+            pem_file("tls root_ca_certificate", self.root_ca_certificate),
         )
         if (self.certificate is None) != (self.private_key is None):
             raise SessionConfigError(
                 "tls certificate and private_key: give both (mutual TLS) or neither"
             )
         if self.certificate is not None and self.private_key is not None:
-            object.__setattr__(self, "certificate", _pem_file("tls certificate", self.certificate))
-            object.__setattr__(self, "private_key", _pem_file("tls private_key", self.private_key))
+            object.__setattr__(self, "certificate", pem_file("tls certificate", self.certificate))
+            object.__setattr__(self, "private_key", pem_file("tls private_key", self.private_key))
         if not isinstance(self.verify_name_on_connect, bool):
             raise SessionConfigError(
                 f"tls verify_name_on_connect must be a bool, got {self.verify_name_on_connect!r}"
