@@ -59,6 +59,11 @@ def run(
     hub = ProcessSinkHub(specs, queue_depth=1024) if specs else None
     for _ in range(10):  # warm-up
         handle_plan(payload, None, store=store, config=config, sinks=hub)
+    # Steady state: the recorder process has started (importing rerun takes seconds of CPU,
+    # which the service pays once, before it announces itself) and written the warm-up.
+    deadline = time.monotonic() + 120.0
+    while hub is not None and hub.stats()["written"] < 10 and time.monotonic() < deadline:
+        time.sleep(0.05)
     times: list[float] = []
     for i in range(n):
         t0 = time.perf_counter()

@@ -42,6 +42,9 @@ def _child(specs: list[WriterSpec], jobs: Any, written: Any, failures: Any) -> N
     """The recorder process: build the writers, write bundles until told to stop."""
     # Ctrl-C in a terminal reaches the whole process group; the parent drains and stops us.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # Recording must not slow the answers: on a busy machine the planners get the CPU first,
+    # and the recorder catches up when there is time (or its bounded queue drops, counted).
+    os.nice(10)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s %(message)s")
     writers = []
     for spec in specs:
