@@ -30,6 +30,7 @@ from planner_core.scenes import Scene, make_part, render_scene
 from service.calibration import TableMapping
 from service.process import start_service
 from service.summary import summarize
+from service.table import GripperSpec, describe_in_table
 
 _log = logging.getLogger("service.demo")
 DEMO_FRAME = Path(__file__).parent / "data" / "demo_tray.png"
@@ -93,8 +94,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     image = np.ascontiguousarray(cv2.imread(str(DEMO_FRAME), cv2.IMREAD_UNCHANGED), np.uint8)
     gripper, trace = Gripper(), TraceRecorder()
     local = plan_grasp(image, gripper=gripper, trace=trace)
-    if strip_timing(local.to_dict()["parts"]) != strip_timing(reply.raw["parts"]):
+    expected = local.to_dict()
+    describe_in_table(expected, mapping=DEMO_CAMERA, gripper=GripperSpec(gripper))
+    if strip_timing(expected["parts"]) != strip_timing(reply.raw["parts"]):
         _log.warning("local plan of the same frame differs from the service's reply")
+        return 1
     cv2.imwrite(
         str(args.out / "grasp.png"), draw_overlay(image, local, gripper=gripper, trace=trace)
     )
