@@ -60,6 +60,19 @@ def summary(values: list[float]) -> dict[str, float | int]:
     }
 
 
+def median_ms(fn: Callable[[], object], repeats: int, *, warm_up: bool = True) -> float:
+    """Median wall time of ``fn`` over ``repeats`` calls, ms (after one untimed call when
+    ``warm_up``)."""
+    if warm_up:
+        fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(times)
+
+
 def machine() -> dict[str, Any]:
     """Where this ran."""
     return {

@@ -15,20 +15,18 @@ from pathlib import Path
 
 # Run as a script, this file's folder comes first on sys.path, and bench/logging.py would shadow
 # the standard library's ``logging`` module (and bench/service.py the ``service`` package).
+# The repository root goes there instead (for bench._common).
 if sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
-    del sys.path[0]
+    sys.path[0] = str(Path(__file__).resolve().parent.parent)
 
 import argparse
 import json
-import os
-import platform
 import statistics
-import time
-from collections.abc import Callable
 
 import cv2
 import numpy as np
 
+from bench._common import machine, median_ms
 from planner_core import PlannerConfig, plan_grasp
 from planner_core.scenes import SHAPE_CLASSES, SHAPE_NAMES, demo_scene
 
@@ -42,17 +40,6 @@ PAPER_TABLE_I = {
 TARGET_LEVEL5_MS = 10.0
 TARGET_PLAN_MS = 5.0
 TARGET_RATIO = 10.0
-
-
-def median_ms(fn: Callable[[], object], repeats: int) -> float:
-    """Median wall time of ``fn`` in ms, after one warm-up call."""
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(times)
 
 
 def otsu_contours(img: np.ndarray) -> object:
@@ -143,13 +130,7 @@ def main() -> int:
     args.out.write_text(
         json.dumps(
             {
-                "machine": {
-                    "python": sys.version.split()[0],
-                    "platform": platform.platform(),
-                    "cpus": os.cpu_count(),
-                    "numpy": np.__version__,
-                    "opencv": cv2.__version__,
-                },
+                "machine": machine(),
                 "repeats": args.repeats,
                 "image_hw": [480, 640],
                 "paper_table_i": {

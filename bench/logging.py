@@ -24,7 +24,6 @@ if sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
 import argparse
 import json
 import os
-import platform
 import statistics
 import tempfile
 import time
@@ -33,7 +32,7 @@ from collections.abc import Callable
 import numpy as np
 from quadgrasp_client.protocol import FrameInfo, PlanRequest
 
-from bench._common import pct
+from bench._common import machine, pct
 from service.config import ServiceConfig
 from service.demo import demo_tray
 from service.frames import FrameStore, StoredFrame
@@ -158,11 +157,7 @@ def main() -> int:
     args.out.write_text(
         json.dumps(
             {
-                "machine": {
-                    "python": sys.version.split()[0],
-                    "platform": platform.platform(),
-                    "cpus": os.cpu_count(),
-                },
+                "machine": machine(),
                 "requests": args.requests,
                 "conditions": results,
                 "target": {

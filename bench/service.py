@@ -41,7 +41,7 @@ import tempfile
 import threading
 import time
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
@@ -59,7 +59,7 @@ from quadgrasp_client import (
 from quadgrasp_client.protocol import FrameInfo, PlanRequest, parse_reply
 from quadgrasp_client.session import open_session
 
-from bench._common import Tally, ask, machine, pct, summary
+from bench._common import Tally, ask, machine, median_ms, pct, summary
 from planner_core.scenes import demo_scene
 from service.process import ServiceProcess, free_port, start_service
 
@@ -364,18 +364,11 @@ def throughput(endpoint: str, clients: int, m: int) -> dict[str, Any]:
 def local_costs(reply_json: bytes, repeats: int = 200) -> dict[str, float]:
     """What a reply's JSON costs in-process: serialising (service) and parsing (client)."""
     obj = json.loads(reply_json)
-
-    def median_ms(fn: Callable[[], object]) -> float:
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            fn()
-            times.append((time.perf_counter() - t0) * 1e3)
-        return statistics.median(times)
-
     return {
-        "json_dumps_ms": median_ms(lambda: json.dumps(obj).encode()),
-        "client_parse_ms": median_ms(lambda: PlanReply.from_dict(parse_reply(reply_json))),
+        "json_dumps_ms": median_ms(lambda: json.dumps(obj).encode(), repeats, warm_up=False),
+        "client_parse_ms": median_ms(
+            lambda: PlanReply.from_dict(parse_reply(reply_json)), repeats, warm_up=False
+        ),
     }
 
 
