@@ -117,8 +117,7 @@ def _config(tmp: Path, name: str) -> list[str]:
     if name != "cell":
         return []
     toml = tmp / "service.toml"
-    table = "".join(f"{k} = {json.dumps(v)}\n" for k, v in CELL_CAMERA.to_dict().items())
-    toml.write_text("[cameras.cam0]\n" + table)
+    toml.write_text(CELL_CAMERA.to_toml("cam0"))
     return ["--config", str(toml)]
 
 

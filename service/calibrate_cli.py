@@ -75,14 +75,10 @@ def build_parser() -> argparse.ArgumentParser:
 def snippet(cal: BoardCalibration, camera: str) -> str:
     """The ``[cameras.NAME]`` TOML table of a calibration, with its error as a comment."""
     rows, cols = cal.corners_px.shape[:2]
-    lines = [
+    return (
         f"# grasp-calibrate: {cols}x{rows} corners, reprojection rms {cal.rms_px:.3f} px "
-        f"(max {cal.max_px:.3f} px), {cal.rms_mm:.3f} mm",
-        f"[cameras.{camera}]",
-    ]
-    # JSON arrays of floats and strings are valid TOML values.
-    lines += [f"{k} = {json.dumps(v)}" for k, v in cal.mapping.to_dict().items()]
-    return "\n".join(lines) + "\n"
+        f"(max {cal.max_px:.3f} px), {cal.rms_mm:.3f} mm\n" + cal.mapping.to_toml(camera)
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -107,10 +103,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             dist_coeffs=args.dist,
             frame=args.frame,
         )
+        text = snippet(cal, args.camera)
     except (CalibrationError, ConfigError) as exc:
         print(f"grasp-calibrate: {exc}", file=sys.stderr)
         return 1
-    text = snippet(cal, args.camera)
     figures = {
         "corners": int(cal.corners_px.shape[0] * cal.corners_px.shape[1]),
         "rms_px": cal.rms_px,

@@ -16,6 +16,7 @@ A mapping is given one of two ways (``[cameras.NAME]`` in the service TOML):
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -223,6 +224,16 @@ class TableMapping:
             d["camera_from_table_rvec"] = self.pose[0].tolist()
             d["camera_from_table_tvec_mm"] = self.pose[1].tolist()
         return d
+
+    def to_toml(self, camera: str) -> str:
+        """The ``[cameras.NAME]`` table of the service TOML for this mapping (ends in a newline)."""
+        # JSON arrays of floats and JSON strings are valid TOML values.
+        try:
+            lines = [f"[cameras.{check_name('camera', camera)}]"]
+        except ProtocolError as exc:
+            raise ConfigError("cameras", str(exc)) from exc
+        lines += [f"{k} = {json.dumps(v)}" for k, v in self.to_dict().items()]
+        return "\n".join(lines) + "\n"
 
     # -- mapping ---------------------------------------------------------------------------
 

@@ -62,10 +62,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     # The demo camera is calibrated (as grasp-calibrate would write it): replies carry the
     # grasps in table mm too.
     toml = (args.out / "demo-service.toml").resolve()
-    toml.write_text(
-        "[cameras.cam0]\n"
-        + "".join(f"{k} = {json.dumps(v)}\n" for k, v in DEMO_CAMERA.to_dict().items())
-    )
+    toml.write_text(DEMO_CAMERA.to_toml("cam0"))
     svc = start_service(
         "--config", str(toml), "--rrd", str(rrd), "--mcap", str(mcap), service_id="demo",
         cell="cell0",

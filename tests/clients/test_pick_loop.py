@@ -37,10 +37,7 @@ def test_pick_loop_falls_back_to_the_next_grasp(tmp_path: Path) -> None:
     png = tmp_path / "frame.png"
     cv2.imwrite(str(png), image)
     toml = tmp_path / "service.toml"
-    toml.write_text(
-        "[cameras.cam0]\n"
-        + "".join(f"{k} = {json.dumps(v)}\n" for k, v in camera.to_dict().items())
-    )
+    toml.write_text(camera.to_toml("cam0"))
     svc = start_service_in(tmp_path, "--config", str(toml))
     try:
         out = subprocess.run(

@@ -61,8 +61,7 @@ def image(camera: TableMapping) -> np.ndarray:
 def service(tmp_path: Path, camera: TableMapping) -> Iterator[ServiceProcess]:
     """A service whose camera ``cam0`` is calibrated (``cam1`` is not), recording to MCAP."""
     toml = tmp_path / "service.toml"
-    lines = ["[cameras.cam0]"] + [f"{k} = {json.dumps(v)}" for k, v in camera.to_dict().items()]
-    toml.write_text("\n".join(lines) + "\n")
+    toml.write_text(camera.to_toml("cam0"))
     svc = start_service_in(tmp_path, "--config", str(toml), "--mcap", str(tmp_path / "s.mcap"))
     yield svc
     assert svc.stop() == 0, svc.log()
