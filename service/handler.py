@@ -32,7 +32,7 @@ def _planner_settings(
 ) -> tuple[GripperSpec, PlannerConfig]:
     """The request's gripper and config overrides, validated by the planner's own types."""
     gripper = GripperSpec.from_request(req.gripper)
-    gripper.for_planner(mapping)  # a gripper in mm on an uncalibrated camera: refused now
+    gripper.check(mapping)  # a gripper in mm on an uncalibrated camera: refused before planning
     overrides = dict(req.config)
     if req.top_k is not None:
         if "top_k" in overrides:

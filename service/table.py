@@ -66,12 +66,21 @@ class GripperSpec:
         """``"mm"`` when any size is in millimetres, else ``"px"``."""
         return "mm" if self.mm else "px"
 
+    def check(self, mapping: TableMapping | None) -> None:
+        """RequestError ``bad_request`` when sizes in mm meet a camera without a mapping."""
+        if self.mm and mapping is None:
+            raise RequestError(
+                "bad_request",
+                f"request.gripper gives {sorted(self.mm)} in mm but the camera is not "
+                "calibrated; give the sizes in px or calibrate the camera (grasp-calibrate)",
+            )
+
     def at(self, mapping: TableMapping | None, point_px: Point) -> Gripper:
         """The pixel gripper for a part centred at ``point_px``."""
+        self.check(mapping)
         if not self.mm:
             return self.px
-        if mapping is None:
-            raise RequestError("bad_request", "a gripper in mm needs a calibrated camera")
+        assert mapping is not None
         scale = mapping.px_per_mm_at(point_px)
         sizes = self.px.to_dict()
         sizes.update({k.replace("_mm", "_px"): v * scale for k, v in self.mm.items()})
@@ -86,14 +95,9 @@ class GripperSpec:
 
     def for_planner(self, mapping: TableMapping | None) -> Gripper | Callable[[Point], Gripper]:
         """What ``plan_grasp(gripper=...)`` takes: the pixel gripper, or one per part centroid."""
+        self.check(mapping)
         if not self.mm:
             return self.px
-        if mapping is None:
-            raise RequestError(
-                "bad_request",
-                f"request.gripper gives {sorted(self.mm)} in mm but the camera is not "
-                "calibrated; give the sizes in px or calibrate the camera (grasp-calibrate)",
-            )
         return lambda point_px: self.at(mapping, point_px)
 
 
