@@ -2,27 +2,16 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 from planner_core import Gripper, LevelStats, Part, PlanResult, plan_grasp
 from planner_core.result import plan_status, strip_timing, sum_levels
-from planner_core.scenes import make_part, render_scene
-
-
-def _tray() -> np.ndarray:
-    """Three parts of different sizes."""
-    parts = [
-        make_part("square", center_xy=(150, 130), size_px=120, angle_rad=0.3),
-        make_part("u_shape", center_xy=(470, 140), size_px=170, angle_rad=-0.4),
-        make_part("circle", center_xy=(170, 350), size_px=140),
-    ]
-    return np.asarray(render_scene(parts, noise_sigma=3.0, blur_sigma_px=1.0, seed=4).image)
+from tests.planner_core.trays import three_part_tray
 
 
 @pytest.fixture(scope="module")
 def tray_result() -> PlanResult:
-    return plan_grasp(_tray())
+    return plan_grasp(three_part_tray())
 
 
 def test_plan_uses_sum_levels_and_plan_status(tray_result: PlanResult) -> None:
@@ -74,7 +63,7 @@ def test_restricted_to_no_part_and_to_parts_without_a_grasp(tray_result: PlanRes
     assert (none.status, none.grasp, none.parts, none.levels) == ("no_part", None, (), ())
     assert none.timing == r.timing
     # A tight opening: some parts fit, the others have no grasp.
-    narrow = plan_grasp(_tray(), gripper=Gripper(max_opening_px=130))
+    narrow = plan_grasp(three_part_tray(), gripper=Gripper(max_opening_px=130))
     without = [p.index for p in narrow.parts if p.grasp is None]
     with_grasp = [p.index for p in narrow.parts if p.grasp is not None]
     assert without

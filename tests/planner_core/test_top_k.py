@@ -21,8 +21,9 @@ from planner_core import (
 )
 from planner_core.ranking import contact_separation, distinct_best
 from planner_core.result import strip_timing
-from planner_core.scenes import SHAPE_NAMES, demo_scene, make_part, render_scene
+from planner_core.scenes import SHAPE_NAMES, demo_scene
 from tests.planner_core.test_shapes import check_grasp
+from tests.planner_core.trays import three_part_tray
 
 GRIPPER = Gripper()
 SCHEMAS = Path(__file__).resolve().parents[2] / "docs" / "schemas"
@@ -31,15 +32,6 @@ SCHEMAS = Path(__file__).resolve().parents[2] / "docs" / "schemas"
 def _separation(a: Any, b: Any) -> float:
     """Separation of two Grasps (see planner_core.ranking)."""
     return float(contact_separation(np.array([a.p1]), np.array([a.p2]), q1=b.p1, q2=b.p2)[0])
-
-
-def _tray() -> np.ndarray:
-    parts = [
-        make_part("square", center_xy=(150, 130), size_px=120, angle_rad=0.3),
-        make_part("u_shape", center_xy=(470, 140), size_px=170, angle_rad=-0.4),
-        make_part("circle", center_xy=(170, 350), size_px=140),
-    ]
-    return np.asarray(render_scene(parts, noise_sigma=3.0, blur_sigma_px=1.0, seed=4).image)
 
 
 @pytest.mark.parametrize("value", [0, 33, -1, 1.5, True, "3", None])
@@ -56,7 +48,7 @@ def test_top_k_bounds_are_valid() -> None:
 
 @pytest.mark.parametrize("image", ["tray", "ellipse", "l_shape"])
 def test_top_k_1_is_the_default_plan_bit_for_bit(image: str) -> None:
-    img = _tray() if image == "tray" else np.asarray(demo_scene(image).image)
+    img = three_part_tray() if image == "tray" else np.asarray(demo_scene(image).image)
     default = plan_grasp(img)
     one = plan_grasp(img, config=PlannerConfig(top_k=1))
     assert strip_timing(one.to_dict()) == strip_timing(default.to_dict())
@@ -120,7 +112,7 @@ def _reference_ranking(
 
 @pytest.mark.parametrize("early_stop", [True, False])
 def test_ranking_is_the_greedy_choice_in_cost_order(early_stop: bool) -> None:
-    img = _tray()
+    img = three_part_tray()
     k = 5
     rec = TraceRecorder()
     result = plan_grasp(img, config=PlannerConfig(top_k=k, early_stop=early_stop), trace=rec)
@@ -172,7 +164,7 @@ def test_a_part_with_few_distinct_grasps_gives_fewer_than_k() -> None:
 
 
 def test_top_k_is_deterministic_and_json() -> None:
-    img = _tray()
+    img = three_part_tray()
     cfg = PlannerConfig(top_k=8)
     a = plan_grasp(img, config=cfg).to_dict()
     b = plan_grasp(img.copy(), config=cfg, trace=TraceRecorder()).to_dict()
@@ -205,8 +197,8 @@ def _validate_parts(result: PlanResult) -> None:
 
 
 def test_parts_with_alternatives_validate_against_the_reply_schema() -> None:
-    _validate_parts(plan_grasp(_tray(), config=PlannerConfig(top_k=32)))
-    _validate_parts(plan_grasp(_tray()))
+    _validate_parts(plan_grasp(three_part_tray(), config=PlannerConfig(top_k=32)))
+    _validate_parts(plan_grasp(three_part_tray()))
 
 
 def test_contact_separation_matches_mirrored_grasps() -> None:

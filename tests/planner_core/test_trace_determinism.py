@@ -20,19 +20,11 @@ from planner_core import (
 )
 from planner_core.result import strip_timing
 from planner_core.scenes import demo_scene, make_part, render_scene
-
-
-def _tray() -> np.ndarray:
-    parts = [
-        make_part("square", center_xy=(150, 130), size_px=120, angle_rad=0.3),
-        make_part("u_shape", center_xy=(470, 140), size_px=170, angle_rad=-0.4),
-        make_part("circle", center_xy=(170, 350), size_px=140),
-    ]
-    return np.asarray(render_scene(parts, noise_sigma=3.0, blur_sigma_px=1.0, seed=4).image)
+from tests.planner_core.trays import three_part_tray
 
 
 def test_same_input_same_result_dict() -> None:
-    img = _tray()
+    img = three_part_tray()
     a = plan_grasp(img).to_dict()
     b = plan_grasp(img.copy()).to_dict()
     assert json.dumps(strip_timing(a), sort_keys=True) == json.dumps(
@@ -44,7 +36,7 @@ def test_same_input_same_result_dict() -> None:
 
 
 def test_result_dict_is_json_and_has_the_wire_shape() -> None:
-    d = plan_grasp(_tray()).to_dict()
+    d = plan_grasp(three_part_tray()).to_dict()
     text = json.dumps(d, allow_nan=False)
     back = json.loads(text)
     assert set(back) == {"status", "grasp", "parts", "levels", "timing_ms"}
@@ -74,7 +66,7 @@ def test_result_dict_is_json_and_has_the_wire_shape() -> None:
 
 
 def test_trace_sees_every_level_and_candidate() -> None:
-    img = _tray()
+    img = three_part_tray()
     rec = TraceRecorder()
     result = plan_grasp(img, trace=rec)
     assert len(rec.parts) == len(result.parts) == 3
@@ -152,7 +144,7 @@ def test_no_trace_builds_no_events(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 def test_many_parts_each_planned_and_indexed_in_raster_order() -> None:
-    img = _tray()
+    img = three_part_tray()
     result = plan_grasp(img)
     by_index = sorted(result.parts, key=lambda p: p.index)
     tops = [(p.bbox[1], p.bbox[0]) for p in by_index]
