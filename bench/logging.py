@@ -29,6 +29,7 @@ import tempfile
 import time
 from collections.abc import Callable
 
+import cv2
 import numpy as np
 from quadgrasp_client.protocol import FrameInfo, PlanRequest
 
@@ -98,6 +99,9 @@ def main() -> int:
     p.add_argument("--requests", type=int, default=300)
     p.add_argument("--out", type=Path, default=Path("bench/results/logging.json"))
     args = p.parse_args()
+    # As the service does (Service.start): one OpenCV thread per planning thread. OpenCV's pool
+    # would otherwise keep a second core spinning, the one the recorder process writes on.
+    cv2.setNumThreads(1)
     image = np.ascontiguousarray(demo_tray().image)
     store = FrameStore(4)
     info = FrameInfo("mono8", 0, time.time_ns(), width=image.shape[1], height=image.shape[0])

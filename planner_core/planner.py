@@ -25,7 +25,7 @@ from planner_core.features import (
 )
 from planner_core.image import as_grey
 from planner_core.opposite import EDGE_RESOLUTION_PX, InsideMap, inward_sign, opposite_contacts
-from planner_core.quadtree import IntArray, Root, Windows
+from planner_core.quadtree import IntArray, Root
 from planner_core.ranking import distinct_best
 from planner_core.result import (
     Grasp,
@@ -43,9 +43,11 @@ from planner_core.segmentation import PartRegion, segment
 from planner_core.trace import (
     CandidateBatch,
     ChoiceEvent,
+    KeptWindows,
     LevelEvent,
     PartEvent,
     Reason,
+    ScoredCandidates,
     TraceObserver,
     emit,
 )
@@ -120,12 +122,6 @@ class _Scored:
             self.cost[lo:hi],
             self.reason_f[lo:hi],
         )
-
-    def reasons(self) -> NDArray[np.uint8]:
-        """(n,) Reason of every candidate (no opposite point where not kept)."""
-        reason = np.full(self.n, Reason.NO_OPPOSITE, np.uint8)
-        reason[self.f] = self.reason_f
-        return reason
 
 
 # Boundary codes (1..254) are where an opposite normal can be read.
@@ -274,20 +270,6 @@ def _grasp(ctx: _PartContext, s: _Scored, i: int, level: int) -> Grasp:
     )
 
 
-def _window_boxes(ctx: _PartContext, windows: Windows) -> FloatArray:
-    """(K, 4) pixel-edge boxes of the windows in image coordinates."""
-    ox, oy = ctx.origin
-    return np.stack(
-        [
-            windows.x0 + ox - 0.5,
-            windows.y0 + oy - 0.5,
-            windows.x1 + ox - 0.5,
-            windows.y1 + oy - 0.5,
-        ],
-        axis=1,
-    ).astype(np.float64)
-
-
 @dataclass
 class _Pool:
     """The accepted candidates of the levels scored so far, for ranked alternatives."""
@@ -419,54 +401,41 @@ def _plan_part(
 
 
 def _emit_level(trace: TraceObserver, ctx: _PartContext, s: _Scored, stats: LevelStats) -> None:
-    """Send one level's window and candidate events, in image coordinates."""
-    offset = np.array(ctx.origin, np.float64)
+    """Send one level's window and candidate events; they hold the planner's compact arrays and
+    build their image-coordinate arrays only when an observer reads them."""
     idx = ctx.region.index
-    windows = Windows.of_cells(
-        stats.level, ctx.plan.cells[:, stats.level - 1], root=ctx.root, shape=ctx.encoded.shape
+    windows = KeptWindows(
+        stats.level, ctx.plan.cells[:, stats.level - 1], ctx.root, ctx.encoded.shape, ctx.origin
     )
+    size_px = ctx.root.side / (1 << stats.level)
     emit(
         trace,
         "on_level",
         LevelEvent(
             idx,
             stats.level,
-            _window_boxes(ctx, windows),
-            windows.size_px,
+            windows,
+            size_px,
             stats.candidates,
             stats.accepted,
             stats.time_ms,
         ),
     )
-
-    def full(values: FloatArray) -> FloatArray:
-        out = np.full(s.n, np.nan)
-        out[s.f] = values
-        return out
-
-    # Without an opposite point, p1 is drawn half a pixel out from its boundary pixel (on it
-    # where the inward side is unclear).
-    rays = ctx.rays[:, s.idx]
-    p1 = (rays[:2] - 0.5 * rays[2:]).T
-    p1[s.f] = s.p1.T
-    p2 = np.full((s.n, 2), np.nan)
-    p2[s.f] = s.p2.T
-    emit(
-        trace,
-        "on_candidates",
-        CandidateBatch(
-            idx,
-            stats.level,
-            p1 + offset,
-            p2 + offset,
-            full(s.width),
-            full(s.curvature),
-            full(s.parallelism),
-            full(s.com_distance),
-            full(s.cost),
-            s.reasons(),
-        ),
+    scored = ScoredCandidates(
+        s.n,
+        s.f,
+        ctx.rays[:, s.idx],
+        s.p1,
+        s.p2,
+        s.width,
+        s.curvature,
+        s.parallelism,
+        s.com_distance,
+        s.cost,
+        s.reason_f,
+        ctx.origin,
     )
+    emit(trace, "on_candidates", CandidateBatch(idx, stats.level, scored))
 
 
 def plan_grasp(

@@ -4,7 +4,10 @@ Subclass :class:`TraceObserver` and override the events you need (all default to
 pass an instance as ``plan_grasp(..., trace=observer)``. Events carry numpy arrays in image
 pixel coordinates; treat them as read-only. Candidates come as one :class:`CandidateBatch` per
 part and level (the per-candidate records are its rows, see :meth:`CandidateBatch.records`), so
-tracing thousands of candidates stays cheap. With ``trace=None`` no event is even built.
+tracing thousands of candidates stays cheap. The events hold the planner's compact arrays and
+build their image-coordinate arrays (window boxes, full candidate rows) on first access: an
+observer that pickles them to another process (the service's recorder) makes that process pay
+for them. With ``trace=None`` no event is even built.
 
 An observer that raises does not break planning: the exception is logged as a warning on the
 ``planner_core.trace`` logger and planning continues.
@@ -12,14 +15,17 @@ An observer that raises does not break planning: the exception is logged as a wa
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
+
+from planner_core.quadtree import Root, Windows
 
 if TYPE_CHECKING:
     from planner_core.result import Grasp, PlanResult
@@ -59,20 +65,47 @@ class PartEvent:
 
 
 @dataclass(frozen=True)
+class KeptWindows:
+    """The kept windows of one level of one part, as the planner has them: the row-major grid
+    cell index ``iy * 2^level + ix`` of each of the part's boundary pixels (repeated, unsorted),
+    the quadtree's root and the crop. :meth:`xyxy` turns them into boxes when asked, so that
+    emitting a level costs the planner nothing more than a reference."""
+
+    level: int
+    cells: NDArray[np.int64]
+    root: Root
+    crop_shape: tuple[int, int]
+    origin_xy: tuple[int, int]
+
+    def xyxy(self) -> NDArray[np.float64]:
+        """(K, 4) float64 pixel-edge boxes of the distinct windows, row-major, image px."""
+        w = Windows.of_cells(self.level, self.cells, root=self.root, shape=self.crop_shape)
+        ox, oy = self.origin_xy
+        boxes = np.stack([w.x0 + ox, w.y0 + oy, w.x1 + ox, w.y1 + oy], axis=1).astype(np.float64)
+        return boxes - 0.5
+
+
+@dataclass(frozen=True)
 class LevelEvent:
     """A quadtree level of one part was expanded and scored.
 
     ``windows_xyxy`` is (K, 4) float64: the kept windows as pixel-edge boxes
-    [x_min, y_min, x_max, y_max] in image coordinates.
+    [x_min, y_min, x_max, y_max] in image coordinates, computed on first use (a recorder in
+    another process pays for it there, not the planner).
     """
 
     part_index: int
     level: int
-    windows_xyxy: NDArray[np.float64]
+    windows: KeptWindows = field(repr=False)
     window_size_px: float
     candidates: int
     accepted: int
     time_ms: float
+
+    @functools.cached_property
+    def windows_xyxy(self) -> NDArray[np.float64]:
+        """(K, 4) float64 boxes of the kept windows (see the class)."""
+        return self.windows.xyxy()
 
 
 @dataclass(frozen=True)
@@ -92,15 +125,19 @@ class Candidate:
 
 
 @dataclass(frozen=True)
-class CandidateBatch:
-    """All candidates of one level of one part, as parallel (N,) arrays.
+class ScoredCandidates:
+    """One level's candidates of one part as the planner scored them, compact: the per-candidate
+    values are kept only for the ``k`` candidates with an opposite point (at positions
+    ``kept``). :class:`CandidateBatch` expands them into full (N,) arrays when asked.
 
-    ``p1`` and ``p2`` are (N, 2) float64 (x, y) image px; ``p2``, the width and the features are
-    NaN where no opposite point was found. ``reason`` holds :class:`Reason` values (uint8).
+    ``rays`` is (4, N): each first contact's boundary-pixel centre (x, y, crop px) and its unit
+    inward normal (0 where unclear); ``p1`` and ``p2`` are (2, k) rows x, y (crop px);
+    ``offset_xy`` moves crop to image coordinates.
     """
 
-    part_index: int
-    level: int
+    n: int
+    kept: NDArray[np.int64]
+    rays: NDArray[np.float64]
     p1: NDArray[np.float64]
     p2: NDArray[np.float64]
     width_px: NDArray[np.float64]
@@ -109,9 +146,80 @@ class CandidateBatch:
     com_distance: NDArray[np.float64]
     cost: NDArray[np.float64]
     reason: NDArray[np.uint8]
+    offset_xy: tuple[int, int]
+
+    def full(self, values: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(N,) ``values`` of the kept candidates at their positions, NaN elsewhere."""
+        out = np.full(self.n, np.nan)
+        out[self.kept] = values
+        return out
+
+
+@dataclass(frozen=True)
+class CandidateBatch:
+    """All candidates of one level of one part, as parallel (N,) arrays.
+
+    ``p1`` and ``p2`` are (N, 2) float64 (x, y) image px; ``p2``, the width and the features are
+    NaN where no opposite point was found (``p1`` is then half a pixel out from the boundary
+    pixel, on it where the inward side is unclear). ``reason`` holds :class:`Reason` values
+    (uint8). Each array is built from ``scored`` on first use.
+    """
+
+    part_index: int
+    level: int
+    scored: ScoredCandidates = field(repr=False)
 
     def __len__(self) -> int:
-        return int(self.reason.size)
+        return self.scored.n
+
+    @functools.cached_property
+    def p1(self) -> NDArray[np.float64]:
+        """(N, 2) first contacts, image px."""
+        s = self.scored
+        p1 = (s.rays[:2] - 0.5 * s.rays[2:]).T
+        p1[s.kept] = s.p1.T
+        return p1 + np.array(s.offset_xy, np.float64)
+
+    @functools.cached_property
+    def p2(self) -> NDArray[np.float64]:
+        """(N, 2) opposite contacts, image px (NaN: none)."""
+        s = self.scored
+        p2 = np.full((s.n, 2), np.nan)
+        p2[s.kept] = s.p2.T
+        return p2 + np.array(s.offset_xy, np.float64)
+
+    @functools.cached_property
+    def width_px(self) -> NDArray[np.float64]:
+        """(N,) contact distance, px."""
+        return self.scored.full(self.scored.width_px)
+
+    @functools.cached_property
+    def curvature(self) -> NDArray[np.float64]:
+        """(N,) curvature feature."""
+        return self.scored.full(self.scored.curvature)
+
+    @functools.cached_property
+    def parallelism(self) -> NDArray[np.float64]:
+        """(N,) parallelism feature, rad."""
+        return self.scored.full(self.scored.parallelism)
+
+    @functools.cached_property
+    def com_distance(self) -> NDArray[np.float64]:
+        """(N,) distance of the axis from the centroid over the part's radius."""
+        return self.scored.full(self.scored.com_distance)
+
+    @functools.cached_property
+    def cost(self) -> NDArray[np.float64]:
+        """(N,) cost."""
+        return self.scored.full(self.scored.cost)
+
+    @functools.cached_property
+    def reason(self) -> NDArray[np.uint8]:
+        """(N,) :class:`Reason` of every candidate."""
+        s = self.scored
+        reason = np.full(s.n, Reason.NO_OPPOSITE, np.uint8)
+        reason[s.kept] = s.reason
+        return reason
 
     def records(self) -> Iterator[Candidate]:
         """The candidates one by one."""

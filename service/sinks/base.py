@@ -1,18 +1,16 @@
-"""Collecting a plan's trace and handing it to writers on their own thread.
+"""Collecting a plan's trace for the writers.
 
 Planning must never wait for, or break because of, recording. A :class:`PlanRecorder` (the
 planner's trace observer) only keeps references to the events of one plan; when the plan ends,
-the whole :class:`PlanBundle` goes into a bounded queue. One thread per :class:`SinkHub` takes
-bundles off the queue and gives them to each :class:`Writer`. When the queue is full the bundle
-is dropped and counted (``SinkHub.dropped``); a writer that raises is logged and counted, and
-planning goes on.
+the whole :class:`PlanBundle` goes to a :class:`BundleSink` (the service's is a
+:class:`~service.sinks.process.ProcessSinkHub`: the writers run in a child process behind a
+bounded backlog). A full backlog drops the bundle and counts it; a writer that raises is logged
+and counted, and planning goes on.
 """
 
 from __future__ import annotations
 
 import logging
-import queue
-import threading
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -96,7 +94,8 @@ class PlanBundle:
 
 
 class Writer(Protocol):
-    """A recording destination (Rerun, MCAP, ...). Called from the hub's thread only."""
+    """A recording destination (Rerun, MCAP, ...). Called from one thread only (the recorder
+    process's)."""
 
     def write(self, bundle: PlanBundle) -> None:
         """Record one plan."""
@@ -127,11 +126,11 @@ class PlanRecorder(TraceRecorder):
 
 
 class BundleSink(Protocol):
-    """Where the service hands finished plans: a :class:`SinkHub` (writers on a thread) or a
-    :class:`~service.sinks.process.ProcessSinkHub` (writers in a child process)."""
+    """Where the service hands finished plans (a :class:`~service.sinks.process.ProcessSinkHub`:
+    the writers in a child process)."""
 
     def submit(self, bundle: PlanBundle) -> bool:
-        """Queue a bundle; False (and counted) when the queue is full."""
+        """Queue a bundle; False (and counted) when the backlog is full."""
 
     def stats(self) -> dict[str, int]:
         """Written, dropped and failed writes, and the queue length."""
@@ -159,70 +158,6 @@ def close_all(writers: list[Writer]) -> None:
             writer.close()
         except Exception:
             _log.warning("closing sink %s failed", type(writer).__name__, exc_info=True)
-
-
-class BoundedQueueMixin:
-    """``submit`` into a bounded queue (``self._queue``: queue.Queue or multiprocessing.Queue),
-    counting what a full queue drops in ``self.dropped`` (under ``self._lock``)."""
-
-    _queue: Any
-    _lock: threading.Lock
-    dropped: int
-
-    def submit(self, bundle: PlanBundle) -> bool:
-        """Queue a bundle for writing; False (and counted) when the queue is full."""
-        try:
-            self._queue.put_nowait(bundle)
-            return True
-        except queue.Full:
-            with self._lock:
-                self.dropped += 1
-            return False
-
-
-class SinkHub(BoundedQueueMixin):
-    """Fans plan bundles out to writers on one background thread, behind a bounded queue.
-
-    Parameters
-    ----------
-    writers : list of Writer
-    queue_depth : int
-        Bundles waiting to be written before new ones are dropped (and counted).
-    """
-
-    def __init__(self, writers: list[Writer], *, queue_depth: int = 64) -> None:
-        self.writers = writers
-        self._queue: queue.Queue[PlanBundle | None] = queue.Queue(maxsize=queue_depth)
-        self._lock = threading.Lock()
-        self.dropped = 0
-        self.written = 0
-        self.failures = 0
-        self._thread = threading.Thread(target=self._run, name="sinks", daemon=True)
-        self._thread.start()
-
-    def stats(self) -> dict[str, int]:
-        """Written, dropped and failed writes, and the queue length."""
-        with self._lock:
-            return {
-                "written": self.written,
-                "dropped": self.dropped,
-                "failures": self.failures,
-                "queued": self._queue.qsize(),
-            }
-
-    def _run(self) -> None:
-        """Write bundles until closed."""
-        while (bundle := self._queue.get()) is not None:
-            failed = write_all(self.writers, bundle)
-            with self._lock:
-                self.failures += failed
-                self.written += 1
-
-    def close(self, timeout_s: float = 30.0) -> None:
-        """Write what is queued, then close every writer."""
-        self._queue.put(None)
-        self._thread.join(timeout=timeout_s)
-        close_all(self.writers)
 
 
 class RecordingLogHandler(logging.Handler):

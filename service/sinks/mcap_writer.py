@@ -59,13 +59,13 @@ seconds since the file was opened): the file is finished (summary, footer) at on
 ``name-0001.mcap``, ``name-0002.mcap``, ..., is opened when the next bundle comes. Existing
 files of those names are overwritten.
 
-Thread safety: none, as the ``mcap`` writer has none; only the :class:`SinkHub` thread may call
-:meth:`McapWriter.write` and :meth:`McapWriter.close`. The writer starts no thread.
+Thread safety: none, as the ``mcap`` writer has none; one thread (the recorder process's main
+thread, see :mod:`service.sinks.process`) calls :meth:`McapWriter.write` and
+:meth:`McapWriter.close`. The writer starts no thread.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import time
@@ -75,6 +75,7 @@ from pathlib import Path
 from typing import IO, Any, TypeVar
 
 import numpy as np
+import orjson
 from foxglove_schemas_protobuf.Color_pb2 import Color
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
@@ -297,50 +298,24 @@ def _pt(x: float, y: float) -> Point2:
     return Point2(x=float(x) + 0.5, y=float(y) + 0.5)
 
 
-def _floats(a: NDArray[np.float64]) -> list[Any]:
-    """A float array as nested lists, NaN and infinities as None."""
-    out = np.asarray(a, dtype=np.float64).astype(object)
-    out[~np.isfinite(a)] = None
-    values: list[Any] = out.tolist()
-    return values
+_JSON_OPTIONS = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
 
 
-def _clean(obj: Any) -> Any:
-    """A JSON-able copy of obj: numpy values as Python ones, NaN and infinities as None."""
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_clean(v) for v in obj]
+def _json_fallback(obj: Any) -> Any:
+    """orjson's fallback: arrays it does not take as they are (strided, other dtypes)."""
     if isinstance(obj, np.ndarray):
-        if obj.dtype.kind == "f":
-            return _floats(obj)
-        return _clean(obj.tolist())
+        if obj.dtype.kind in "biuf" and not obj.flags.c_contiguous:
+            return np.ascontiguousarray(obj)
+        return obj.tolist()
     if isinstance(obj, np.generic):
-        return _clean(obj.item())
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
-def _numpy_value(obj: Any) -> Any:
-    """json.dumps' fallback for numpy values (arrays through _clean: NaN becomes None)."""
-    if isinstance(obj, np.ndarray | np.generic):
-        return _clean(obj)
+        return obj.item()
     raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
 
 
 def _json(obj: Any) -> bytes:
-    """Compact JSON; NaN and infinities as null.
-
-    Trace messages arrive already cleaned (their arrays went through _floats), so the
-    recursive clean runs only when a non-finite float is still in there (a rare reply).
-    """
-    try:
-        return json.dumps(
-            obj, separators=(",", ":"), allow_nan=False, default=_numpy_value
-        ).encode()
-    except ValueError:
-        return json.dumps(_clean(obj), separators=(",", ":"), allow_nan=False).encode()
+    """Compact JSON of dicts, lists, numbers and numpy arrays; NaN and infinities as null
+    (orjson writes non-finite floats as null, in numpy arrays too)."""
+    return orjson.dumps(obj, default=_json_fallback, option=_JSON_OPTIONS)
 
 
 def _raw_image(image: NDArray[np.uint8], frame: str, stamp_ns: int) -> RawImage:
@@ -366,13 +341,30 @@ def _loop(
     thickness: float = 1.0,
 ) -> PointsAnnotation:
     """A points annotation (a closed loop by default) of (x, y) planner points."""
-    pts = [_pt(x, y) for x, y in points]
-    colour = _colour(rgb)
-    msg = PointsAnnotation(type=kind, points=pts, outline_color=colour, thickness=thickness)
+    msg = PointsAnnotation(type=kind, outline_color=_colour(rgb), thickness=thickness)
+    _add_points(msg, np.asarray(points, dtype=np.float64).reshape(-1, 2))
     if kind == PointsAnnotation.POINTS:  # viewers differ on which colour field dots use
-        msg.outline_colors.extend([colour] * len(pts))
-        msg.fill_color.CopyFrom(colour)
+        msg.outline_colors.extend([msg.outline_color] * len(msg.points))
+        msg.fill_color.CopyFrom(msg.outline_color)
     return msg
+
+
+def _add_points(msg: PointsAnnotation, xy: NDArray[np.float64]) -> None:
+    """Append (N, 2) planner points to ``msg`` in Foxglove's image coordinates (see _pt).
+    (``points.add`` builds each point in place: a third of the cost of Point2 objects.)"""
+    add = msg.points.add
+    for x, y in (xy + 0.5).tolist():
+        add(x=x, y=y)
+
+
+def _window_loops(msg: ImageAnnotations, boxes: NDArray[np.float64]) -> None:
+    """One LINE_LOOP per (K, 4) pixel-edge box, appended to ``msg``."""
+    colour = _colour(_WINDOW)
+    corners = boxes[:, [0, 1, 2, 1, 2, 3, 0, 3]].reshape(-1, 4, 2)
+    for loop in corners:
+        ann = msg.points.add(type=PointsAnnotation.LINE_LOOP, thickness=1.0)
+        ann.outline_color.CopyFrom(colour)
+        _add_points(ann, loop)
 
 
 def _text(x: float, y: float, text: str, size: float = 12.0) -> TextAnnotation:
@@ -393,31 +385,29 @@ def level_annotations(
     event: LevelEvent, batch: CandidateBatch | None, part: PartEvent | None, stamp_ns: int
 ) -> ImageAnnotations:
     """The overlay of one level of one part: its windows, its candidates, a caption."""
-    points = [
-        _loop(((x0, y0), (x1, y0), (x1, y1), (x0, y1)), _WINDOW)
-        for x0, y0, x1, y1 in np.asarray(event.windows_xyxy, dtype=np.float64).reshape(-1, 4)
-    ]
-    if batch is not None and len(batch):
-        for reason in Reason:
-            sel = (batch.reason == reason) & np.isfinite(batch.p1).all(axis=1)
-            if np.any(sel):
-                points.append(
-                    _loop(
-                        batch.p1[sel], _REASON_RGB[reason], PointsAnnotation.POINTS, thickness=4.0
-                    )
-                )
+    boxes = np.asarray(event.windows_xyxy, dtype=np.float64).reshape(-1, 4)
     x, y = (part.bbox[0], part.bbox[1]) if part is not None else (0, 0)
     caption = (
         f"part {event.part_index} level {event.level}: "
-        f"{len(event.windows_xyxy)} windows of {event.window_size_px:.0f} px, "
+        f"{len(boxes)} windows of {event.window_size_px:.0f} px, "
         f"{event.candidates} candidates, {event.accepted} accepted, "
         f"{event.time_ms:.1f} ms"
     )
     msg = ImageAnnotations(
-        points=points,
         texts=[_text(x, max(0.0, y - 16.0), caption)],
         metadata=_meta(part_index=event.part_index, level=event.level),
     )
+    _window_loops(msg, boxes)
+    if batch is not None and len(batch):
+        drawn = np.isfinite(batch.p1).all(axis=1)
+        for reason in Reason:
+            sel = (batch.reason == reason) & drawn
+            if np.any(sel):
+                msg.points.append(
+                    _loop(
+                        batch.p1[sel], _REASON_RGB[reason], PointsAnnotation.POINTS, thickness=4.0
+                    )
+                )
     return _stamped(msg, stamp_ns)
 
 
@@ -498,7 +488,7 @@ def trace_messages(
             **base,
             "part_index": lv.part_index,
             "level": lv.level,
-            "windows_xyxy": _floats(np.asarray(lv.windows_xyxy, dtype=np.float64)),
+            "windows_xyxy": lv.windows_xyxy,
             "window_size_px": lv.window_size_px,
             "candidates": lv.candidates,
             "accepted": lv.accepted,
@@ -523,14 +513,14 @@ def _batch_message(b: CandidateBatch, base: dict[str, Any]) -> dict[str, Any]:
         "level": b.level,
         "count": len(b),
         "counts": {r.label: int(np.count_nonzero(codes == r)) for r in Reason},
-        "p1": _floats(b.p1),
-        "p2": _floats(b.p2),
-        "width_px": _floats(b.width_px),
-        "curvature": _floats(b.curvature),
-        "parallelism": _floats(b.parallelism),
-        "com_distance": _floats(b.com_distance),
-        "cost": _floats(b.cost),
-        "reason": codes.tolist(),
+        "p1": b.p1,
+        "p2": b.p2,
+        "width_px": b.width_px,
+        "curvature": b.curvature,
+        "parallelism": b.parallelism,
+        "com_distance": b.com_distance,
+        "cost": b.cost,
+        "reason": codes,
     }
 
 
@@ -668,7 +658,7 @@ class McapWriter:
                 SchemaEncoding.JSONSchema,
                 MessageEncoding.JSON,
             )
-            data = json.dumps(JSON_SCHEMAS[schema]).encode()
+            data = _json(JSON_SCHEMAS[schema])
         else:
             name = schema.DESCRIPTOR.full_name
             encoding, message_encoding = SchemaEncoding.Protobuf, MessageEncoding.Protobuf
@@ -702,7 +692,7 @@ class McapWriter:
         )
 
     def write(self, bundle: PlanBundle) -> None:
-        """Record one plan (from the hub's thread only)."""
+        """Record one plan (from the one thread that owns the writer)."""
         if self._closed:
             raise RuntimeError("McapWriter is closed")
         if self._file is None:

@@ -2,23 +2,36 @@
 
 Encoding a plan for Rerun and MCAP is mostly Python work (protobuf messages, JSON, Arrow
 batches) of the same order as planning itself. On a thread it would hold the GIL against the
-planner; in a child process it runs on the other core. The service's side only pickles the
-bundle into a bounded queue (a full queue drops the bundle and counts it).
+planner; in a child process it runs on the other core.
+
+The service's side pickles each bundle and writes it into a pipe to the recorder from the thread
+that planned it, never blocking: what the pipe cannot take at once waits in a bounded backlog,
+sent by the next submit or by a drain thread that runs only while there is a backlog; a full
+backlog drops the bundle and counts it. (A ``multiprocessing.Queue`` was used first: its feeder
+thread woke for every bundle, and that ping-pong between the planning thread and the feeder,
+each moved between the two cores, cost the planning thread ~3 ms of CPU per plan of the demo
+tray, more than the bundle's pickling; measured in bench/logging.py.)
 """
 
 from __future__ import annotations
 
+import collections
+import contextlib
+import fcntl
 import importlib
 import logging
 import multiprocessing as mp
 import os
-import queue
+import pickle
+import select
 import signal
+import struct
 import threading
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from service.sinks.base import BoundedQueueMixin, Writer, close_all, write_all
+from service.sinks.base import PlanBundle, Writer, close_all, write_all
 
 _log = logging.getLogger("service.sinks.process")
 
@@ -38,12 +51,33 @@ class WriterSpec:
         return writer
 
 
-def _child(specs: list[WriterSpec], jobs: Any, written: Any, failures: Any) -> None:
-    """The recorder process: build the writers, write bundles until told to stop."""
+# Each bundle goes down the pipe as an 8-byte length, then its pickle; length 0 ends the stream.
+_HEADER = struct.Struct("!Q")
+# The pipe's capacity asked for (Linux's default unprivileged maximum): two demo-tray bundles.
+_PIPE_BYTES = 1 << 20
+# How often the recorder checks that the service is still there while the pipe is quiet.
+_PARENT_CHECK_S = 1.0
+
+
+def _read_exactly(fd: int, n: int) -> bytes | None:
+    """``n`` bytes from ``fd``; None if the writer closed (or died) first."""
+    chunks, got = [], 0
+    while got < n:
+        chunk = os.read(fd, min(n - got, _PIPE_BYTES))
+        if not chunk:
+            return None
+        chunks.append(chunk)
+        got += len(chunk)
+    return b"".join(chunks)
+
+
+def _child(specs: list[WriterSpec], pipe: Any, written: Any, failures: Any) -> None:
+    """The recorder process: build the writers, write bundles until told to stop (or until
+    the service is gone)."""
     # Ctrl-C in a terminal reaches the whole process group; the parent drains and stops us.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     # Recording must not slow the answers: on a busy machine the planners get the CPU first,
-    # and the recorder catches up when there is time (or its bounded queue drops, counted).
+    # and the recorder catches up when there is time (or its bounded backlog drops, counted).
     os.nice(10)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s %(message)s")
     writers = []
@@ -58,17 +92,26 @@ def _child(specs: list[WriterSpec], jobs: Any, written: Any, failures: Any) -> N
     # the service died while this process was starting.
     owner = mp.parent_process()
     parent = owner.pid if owner is not None and owner.pid is not None else os.getppid()
+    fd = pipe.fileno()
     while True:
-        try:
-            bundle = jobs.get(timeout=1.0)
-        except queue.Empty:
+        ready, _, _ = select.select([fd], [], [], _PARENT_CHECK_S)
+        if not ready:
             if os.getppid() != parent:  # the service died (kill -9): finish the files, leave
                 _log.warning("service process gone; closing the recordings")
                 break
             continue
-        if bundle is None:
+        header = _read_exactly(fd, _HEADER.size)
+        if header is None:  # the write end closed without the end mark: the service died
+            _log.warning("service process gone; closing the recordings")
             break
-        failed = write_all(writers, bundle)
+        (size,) = _HEADER.unpack(header)
+        if size == 0:
+            break
+        payload = _read_exactly(fd, size)
+        if payload is None:
+            _log.warning("service process gone mid-bundle; closing the recordings")
+            break
+        failed = write_all(writers, pickle.loads(payload))
         with failures.get_lock():
             failures.value += failed
         with written.get_lock():
@@ -76,39 +119,94 @@ def _child(specs: list[WriterSpec], jobs: Any, written: Any, failures: Any) -> N
     close_all(writers)
 
 
-class ProcessSinkHub(BoundedQueueMixin):
-    """Like :class:`~service.sinks.base.SinkHub`, with the writers in a child process.
+class ProcessSinkHub:
+    """Fans plan bundles out to writers in a child process, behind a bounded backlog.
 
     Parameters
     ----------
     specs : list of WriterSpec
     queue_depth : int
-        Bundles waiting to be written before new ones are dropped (and counted).
+        Bundles waiting for the recorder (beyond what its pipe holds) before new ones are
+        dropped (and counted).
     """
 
     def __init__(self, specs: list[WriterSpec], *, queue_depth: int = 64) -> None:
         ctx = mp.get_context("spawn")  # never fork a process that runs Zenoh and OpenCV threads
-        self._queue = ctx.Queue(maxsize=queue_depth)
+        reader, writer = ctx.Pipe(duplex=False)
+        self._conn = writer
+        self._fd = writer.fileno()
+        # A lower system limit, or not Linux: the default capacity (64 KiB) does too.
+        with contextlib.suppress(OSError, AttributeError):
+            fcntl.fcntl(self._fd, fcntl.F_SETPIPE_SZ, _PIPE_BYTES)
+        os.set_blocking(self._fd, False)
+        self._depth = queue_depth
+        # Framed bundles not yet (wholly) in the pipe; the first may be partly written.
+        self._backlog: collections.deque[memoryview] = collections.deque()
+        self._lock = threading.Lock()
+        self._wake = threading.Condition(self._lock)
+        self._closed = False
+        self.dropped = 0
         self._written = ctx.Value("q", 0)
         self._failures = ctx.Value("q", 0)
-        self._lock = threading.Lock()
-        self.dropped = 0
         self._proc = ctx.Process(
             target=_child,
             name="quadgrasp-recorder",
-            args=(specs, self._queue, self._written, self._failures),
+            args=(specs, reader, self._written, self._failures),
             daemon=True,
         )
         self._proc.start()
+        reader.close()  # the child has its own copy; ours would keep the pipe open
+        self._drain = threading.Thread(target=self._drain_loop, name="recorder-pipe", daemon=True)
+        self._drain.start()
+
+    def submit(self, bundle: PlanBundle) -> bool:
+        """Queue a bundle for writing; False (and counted) when the backlog is full."""
+        payload = pickle.dumps(bundle, protocol=pickle.HIGHEST_PROTOCOL)
+        with self._lock:
+            if self._closed or len(self._backlog) >= self._depth:
+                self.dropped += 1
+                return False
+            self._backlog.append(memoryview(_HEADER.pack(len(payload)) + payload))
+            self._flush_locked()
+            if self._backlog:
+                self._wake.notify()
+            return True
+
+    def _flush_locked(self) -> None:
+        """Write what the pipe takes now, without blocking (the lock is held)."""
+        while self._backlog:
+            head = self._backlog[0]
+            try:
+                n = os.write(self._fd, head)
+            except BlockingIOError:
+                return
+            except OSError:  # the recorder is gone: what waits can never be written
+                self.dropped += len(self._backlog)
+                self._backlog.clear()
+                return
+            if n < len(head):
+                self._backlog[0] = head[n:]
+                return
+            self._backlog.popleft()
+
+    def _drain_loop(self) -> None:
+        """While there is a backlog, write it as the pipe empties (idle otherwise)."""
+        with self._lock:
+            while not self._closed:
+                if not self._backlog:
+                    self._wake.wait()
+                    continue
+                self._lock.release()
+                try:
+                    select.select([], [self._fd], [], 0.05)
+                finally:
+                    self._lock.acquire()
+                self._flush_locked()
 
     def stats(self) -> dict[str, int]:
-        """Written, dropped and failed writes, and the queue length."""
-        try:
-            queued = self._queue.qsize()
-        except NotImplementedError:  # some platforms lack sem_getvalue
-            queued = -1
+        """Written, dropped and failed writes, and the bundles waiting for the recorder."""
         with self._lock:
-            dropped = self.dropped
+            dropped, queued = self.dropped, len(self._backlog)
         return {
             "written": int(self._written.value),
             "dropped": dropped,
@@ -118,13 +216,31 @@ class ProcessSinkHub(BoundedQueueMixin):
 
     def close(self, timeout_s: float = 30.0) -> None:
         """Write what is queued, close the writers, end the child."""
-        try:
-            self._queue.put(None, timeout=timeout_s)
-        except queue.Full:
-            _log.warning("recorder queue stuck; stopping the recorder")
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._wake.notify()
+            self._backlog.append(memoryview(_HEADER.pack(0)))  # the end mark
+            self._flush_locked()
+        deadline = time.monotonic() + timeout_s
+        while self._proc.is_alive() and time.monotonic() < deadline:
+            with self._lock:
+                if not self._backlog:
+                    break
+            # The recorder reads as it writes: wait for room, then write more.
+            select.select([], [self._fd], [], 0.1)
+            with self._lock:
+                self._flush_locked()
+        with self._lock:
+            if self._backlog:
+                _log.warning("recorder backlog stuck; stopping the recorder")
+                self.dropped += max(len(self._backlog) - 1, 0)
+                self._backlog.clear()
+        self._drain.join(timeout=5)
+        self._conn.close()
         self._proc.join(timeout=timeout_s)
         if self._proc.is_alive():
             _log.warning("recorder did not finish in %.0f s; terminating it", timeout_s)
             self._proc.terminate()
             self._proc.join(timeout=5)
-        self._queue.close()

@@ -1,4 +1,4 @@
-"""McapWriter: real plans written through a SinkHub, read back with mcap's own readers."""
+"""McapWriter: real plans written, read back with mcap's own readers."""
 
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 from planner_core import Gripper, Reason, plan_grasp
 from planner_core.collision import finger_corners
 from planner_core.scenes import demo_scene
-from service.sinks.base import PlanBundle, PlanContext, PlanRecorder, SinkHub
+from service.sinks.base import PlanBundle, PlanContext, PlanRecorder
 from service.sinks.mcap_writer import JSON_SCHEMAS, McapWriter, rotated_path
 
 STAMP = 1_700_000_000_000_000_000
@@ -78,12 +78,9 @@ def error_bundle() -> PlanBundle:
 
 def write(path: Path, bundles: list[PlanBundle], **kwargs: Any) -> McapWriter:
     writer = McapWriter(path, **kwargs)
-    hub = SinkHub([writer])
     for b in bundles:
-        assert hub.submit(b)
-    hub.close()
-    assert hub.stats()["failures"] == 0
-    assert hub.stats()["written"] == len(bundles)
+        writer.write(b)
+    writer.close()
     return writer
 
 
@@ -299,20 +296,33 @@ def test_result_annotation_shows_axis_fingers_and_cost(bundle: PlanBundle, writt
 
 
 def test_nan_is_null_in_json(bundle: PlanBundle, tmp_path: Path) -> None:
-    batch = bundle.candidates[0]
-    p2 = batch.p2.copy()
-    p2[0] = np.nan
-    cost = batch.cost.copy()
+    at, batch = next((j, b) for j, b in enumerate(bundle.candidates) if b.scored.kept.size)
+    s = batch.scored
+    p2 = s.p2.copy()
+    p2[:, 0] = np.nan
+    cost = s.cost.copy()
     cost[0] = np.inf
-    nan_batch = dataclasses.replace(batch, p2=p2, cost=cost)
-    nan_bundle = dataclasses.replace(bundle, candidates=[nan_batch, *bundle.candidates[1:]])
+    nan_batch = dataclasses.replace(batch, scored=dataclasses.replace(s, p2=p2, cost=cost))
+    candidates = list(bundle.candidates)
+    candidates[at] = nan_batch
+    nan_bundle = dataclasses.replace(bundle, candidates=candidates)
     path = tmp_path / "nan.mcap"
     write(path, [nan_bundle])
     trace = by_topic(read(path))["/quadgrasp/trace"]  # strict parsing: no NaN token
-    (msg,) = [m for m in trace if m["kind"] == "candidates" and m["level"] == batch.level]
-    assert msg["p2"][0] == [None, None]
-    assert msg["cost"][0] is None
-    assert msg["p2"][1] == batch.p2[1].tolist()
+    (msg,) = [
+        m
+        for m in trace
+        if m["kind"] == "candidates"
+        and m["level"] == batch.level
+        and m["part_index"] == batch.part_index
+    ]
+    i = int(s.kept[0])
+    assert msg["p2"][i] == [None, None]
+    assert msg["cost"][i] is None
+    others = [j for j in range(len(batch)) if j != i]
+    assert [msg["p2"][j] for j in others] == [
+        [None if np.isnan(v) else v for v in batch.p2[j].tolist()] for j in others
+    ]
 
 
 def test_error_bundle_is_a_log_message(bundle: PlanBundle, tmp_path: Path) -> None:
@@ -468,15 +478,12 @@ KILLED_WRITER = textwrap.dedent(
     sys.path.insert(0, {root!r})
     sys.path.insert(0, {tests!r})
     from test_mcap_writer import make_bundle
-    from service.sinks.base import SinkHub
     from service.sinks.mcap_writer import McapWriter
 
     bundles = [make_bundle(frame_id=i, size_hw=(240, 320)) for i in range(3)]
-    hub = SinkHub([McapWriter(sys.argv[1], chunk_size=64 * 1024)])
+    writer = McapWriter(sys.argv[1], chunk_size=64 * 1024)
     for b in bundles:
-        hub.submit(b)
-    while hub.stats()["written"] < 3:
-        time.sleep(0.01)
+        writer.write(b)
     print("written", flush=True)
     time.sleep(60)
     """

@@ -13,7 +13,7 @@ import pytest
 
 from planner_core import Gripper, PlannerConfig, plan_grasp
 from planner_core.scenes import demo_scene
-from service.sinks.base import PlanBundle, PlanContext, PlanRecorder, SinkHub
+from service.sinks.base import PlanBundle, PlanContext, PlanRecorder
 from service.sinks.rerun_writer import RerunWriter
 from tests.conftest import rrd_rows
 
@@ -40,11 +40,10 @@ def _bundle(shape: str, sequence: int, **cfg: object) -> PlanBundle:
 def test_every_level_and_candidate_is_recorded(tmp_path: Path) -> None:
     path = tmp_path / "plans.rrd"
     bundles = [_bundle("u_shape", 0, early_stop=False), _bundle("circle", 1)]
-    hub = SinkHub([RerunWriter(path)])
+    writer = RerunWriter(path)
     for b in bundles:
-        assert hub.submit(b)
-    hub.close()
-    assert hub.stats()["written"] == 2
+        writer.write(b)
+    writer.close()
     rows = rrd_rows(path)
     assert rows["/camera/image"] == 2
     assert rows["/camera/boundary"] == 2
@@ -96,33 +95,6 @@ def test_files_rotate_by_size(tmp_path: Path) -> None:
     assert total == 4
     for f in writer.files:  # every file carries the static annotation context
         assert rrd_rows(f)["/camera"] == 1
-
-
-def test_a_failing_writer_never_breaks_planning_and_a_full_queue_drops(tmp_path: Path) -> None:
-    class Broken:
-        def write(self, bundle: PlanBundle) -> None:
-            raise OSError("disk full")
-
-        def close(self) -> None:
-            pass
-
-    class Slow:
-        def write(self, bundle: PlanBundle) -> None:
-            time.sleep(0.2)
-
-        def close(self) -> None:
-            pass
-
-    hub = SinkHub([Broken()])
-    assert hub.submit(_bundle("circle", 0))
-    hub.close()
-    assert hub.stats()["failures"] == 1
-    slow = SinkHub([Slow()], queue_depth=1)
-    b = _bundle("circle", 1)
-    accepted = [slow.submit(b) for _ in range(5)]
-    slow.close()
-    assert not all(accepted)
-    assert slow.stats()["dropped"] == accepted.count(False) > 0
 
 
 def test_grasp_plan_writes_an_rrd(tmp_path: Path) -> None:

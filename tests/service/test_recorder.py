@@ -1,0 +1,103 @@
+"""The recorder process (ProcessSinkHub): bundles arrive whole and in order, a slow recorder
+makes the service drop (and count) bundles rather than wait, a failing writer is counted."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from planner_core import Gripper, plan_grasp
+from planner_core.scenes import demo_scene
+from service.sinks.base import PlanBundle, PlanContext, PlanRecorder
+from service.sinks.process import ProcessSinkHub, WriterSpec
+from tests.service.recorder_writers import digest
+
+DIGEST = "tests.service.recorder_writers:DigestWriter"
+
+
+def _bundle(shape: str, sequence: int, *, scale: int = 1) -> PlanBundle:
+    img = np.ascontiguousarray(demo_scene(shape).image)
+    if scale > 1:  # a frame larger than the pipe to the recorder
+        img = np.ascontiguousarray(np.tile(img, (scale, scale)))
+    ctx = PlanContext(
+        camera="cam0",
+        frame_id=sequence,
+        stamp_ns=1_700_000_000 * 10**9,
+        image=img,
+        gripper=Gripper(),
+        sequence=sequence,
+    )
+    rec = PlanRecorder(ctx)
+    plan_grasp(img, trace=rec)
+    return rec.bundle
+
+
+def _lines(path: Path) -> list[object]:
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def test_every_bundle_reaches_the_writer_whole_and_in_order(tmp_path: Path) -> None:
+    out = tmp_path / "digests.jsonl"
+    hub = ProcessSinkHub([WriterSpec(DIGEST, {"path": str(out)})], queue_depth=64)
+    shapes = ["u_shape", "circle", "l_shape", "washer"]
+    bundles = [_bundle(shapes[i % 4], i) for i in range(12)]
+    # One frame of 1920x2560 (4.9 MB): more than the pipe holds, so it goes in pieces.
+    bundles.append(_bundle("hexagon", 12, scale=4))
+    log = PlanBundle(
+        PlanContext.without_frame(stamp_ns=1, service_id="svc", sequence=13),
+        log_line=("WARNING", "service", "a warning"),
+    )
+    bundles.append(log)
+    for b in bundles:
+        assert hub.submit(b)
+    hub.close()
+    stats = hub.stats()
+    assert stats == {"written": 14, "dropped": 0, "failures": 0, "queued": 0}
+    got = _lines(out)
+    assert got[-1] == "closed"
+    # The events' arrays are built in the recorder from what the planner kept: the same as
+    # built here.
+    assert got[:-1] == [json.loads(json.dumps(digest(b))) for b in bundles]
+
+
+def test_a_slow_recorder_makes_the_service_drop_and_count(tmp_path: Path) -> None:
+    out = tmp_path / "slow.jsonl"
+    hub = ProcessSinkHub([WriterSpec(DIGEST, {"path": str(out), "delay_s": 0.3})], queue_depth=2)
+    b = _bundle("circle", 0)
+    accepted = [hub.submit(b) for _ in range(30)]
+    hub.close()
+    stats = hub.stats()
+    assert not all(accepted)
+    assert stats["dropped"] == accepted.count(False) > 0
+    assert stats["written"] == accepted.count(True) == len(_lines(out)) - 1
+    assert stats["queued"] == 0
+
+
+def test_a_failing_writer_is_counted_and_the_others_still_write(tmp_path: Path) -> None:
+    out = tmp_path / "ok.jsonl"
+    specs = [
+        WriterSpec("tests.service.recorder_writers:BrokenWriter"),
+        WriterSpec(DIGEST, {"path": str(out)}),
+        WriterSpec("no.such.module:Writer"),  # cannot be built: counted once
+    ]
+    hub = ProcessSinkHub(specs)
+    for i in range(3):
+        assert hub.submit(_bundle("square", i))
+    hub.close()
+    stats = hub.stats()
+    assert stats["written"] == 3
+    assert stats["failures"] == 3 + 1
+    assert [d["sequence"] for d in _lines(out)[:-1]] == [0, 1, 2]  # type: ignore[index]
+
+
+def test_after_close_bundles_are_dropped(tmp_path: Path) -> None:
+    out = tmp_path / "closed.jsonl"
+    hub = ProcessSinkHub([WriterSpec(DIGEST, {"path": str(out)})])
+    assert hub.submit(_bundle("ellipse", 0))
+    hub.close()
+    assert not hub.submit(_bundle("ellipse", 1))
+    hub.close()  # twice is harmless
+    assert hub.stats()["dropped"] == 1
+    assert len(_lines(out)) == 2
