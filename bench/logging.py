@@ -3,11 +3,16 @@
 Each condition answers the same plan request (a 640x480 mono8 frame of the demo tray, stored as
 the service stores camera frames) through the service's own handler, ``handle_plan``, with the
 condition's sinks attached: decode, plan (traced when recording), build the reply, queue the
-bundle. The sinks write in the recorder process meanwhile, as in the service. Prints p50/p99 per
-condition, the ratio to no recording measured in the same run, and the file size per plan;
-writes ``bench/results/logging.json``. Target: p50 with both sinks at most 1.3x no sinks.
+bundle. The sinks write in the recorder process meanwhile, as in the service. The four
+conditions run in turn, in several rounds; prints the median over rounds of each condition's
+p50/p99 and of its ratio to no recording in the same round, and the file size per plan; writes
+``bench/results/logging.json``. Target: p50 with both sinks at most 1.3x no sinks.
 
-    .venv/bin/python bench/logging.py [--requests 300]
+Requests come back to back, so the recorder (about twice a plan's CPU per plan with both sinks)
+falls behind and works all the time on the other core; its backlog here is sized to drop
+nothing (the service's default, record_queue_depth = 64, would drop and count).
+
+    .venv/bin/python bench/logging.py [--requests 300] [--rounds 3]
 """
 
 from __future__ import annotations
@@ -97,6 +102,7 @@ def main() -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument("--requests", type=int, default=300)
+    p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--out", type=Path, default=Path("bench/results/logging.json"))
     args = p.parse_args()
     # As the service does (Service.start): one OpenCV thread per planning thread. OpenCV's pool
@@ -124,31 +130,61 @@ def main() -> int:
         ("mcap", lambda d: specs(d, False, True)),
         ("both", lambda d: specs(d, True, True)),
     ]
-    results = []
+    # Rounds of every condition in turn: this machine's speed drifts over seconds, so each
+    # round's ratios compare conditions run moments apart; the figures are medians of rounds.
+    rounds: list[list[dict[str, object]]] = []
     with tempfile.TemporaryDirectory() as tmp:
-        for name, make in conditions:
-            out = Path(tmp) / name
-            out.mkdir()
-            results.append(run(name, make, out, args.requests, store, config, payload))
-    base = results[0]["p50_ms"]
-    assert isinstance(base, float)
+        for r in range(args.rounds):
+            row = []
+            for name, make in conditions:
+                out = Path(tmp) / f"{name}-{r}"
+                out.mkdir()
+                row.append(run(name, make, out, args.requests, store, config, payload))
+            base_r = row[0]["p50_ms"]
+            assert isinstance(base_r, float)
+            for res in row:
+                p50_r = res["p50_ms"]
+                assert isinstance(p50_r, float)
+                res["ratio_to_none"] = p50_r / base_r
+            rounds.append(row)
+            print(
+                f"round {r + 1}: "
+                + ", ".join(f"{x['condition']} {x['p50_ms']:.2f} ms" for x in row),
+                flush=True,
+            )
+    results = []
+    for i, (name, _) in enumerate(conditions):
+        runs = [row[i] for row in rounds]
+        results.append(
+            {
+                "condition": name,
+                "rounds": runs,
+                "p50_ms": statistics.median(float(x["p50_ms"]) for x in runs),  # type: ignore[arg-type]
+                "p99_ms": statistics.median(float(x["p99_ms"]) for x in runs),  # type: ignore[arg-type]
+                "ratio_to_none": statistics.median(
+                    float(x["ratio_to_none"])
+                    for x in runs  # type: ignore[arg-type]
+                ),
+                "bytes_per_plan": runs[0]["bytes_per_plan"],
+                "dropped": sum(
+                    int(x["recording"]["dropped"]) if isinstance(x["recording"], dict) else 0
+                    for x in runs
+                ),
+            }
+        )
     print(
-        f"plan latency through handle_plan, demo tray 640x480 mono8, {args.requests} requests "
-        f"per condition, {os.cpu_count()} CPUs\n"
+        f"\nplan latency through handle_plan, demo tray 640x480 mono8, {args.requests} requests "
+        f"per condition and round, {args.rounds} rounds, {os.cpu_count()} CPUs; medians of the "
+        "rounds (ratio: median of each round's ratio)\n"
     )
     print(
         f"{'sinks':8s} {'p50 ms':>8s} {'p99 ms':>8s} {'x none':>7s} {'bytes/plan':>11s} "
         f"{'dropped':>8s}"
     )
-    for r in results:
-        p50 = r["p50_ms"]
-        assert isinstance(p50, float)
-        rec = r["recording"]
-        dropped = rec["dropped"] if isinstance(rec, dict) else 0
-        r["ratio_to_none"] = p50 / base
+    for res in results:
         print(
-            f"{r['condition']!s:8s} {p50:8.3f} {r['p99_ms']:8.3f} {p50 / base:7.2f} "
-            f"{r['bytes_per_plan']:11.0f} {dropped:8d}"
+            f"{res['condition']!s:8s} {res['p50_ms']:8.3f} {res['p99_ms']:8.3f} "
+            f"{res['ratio_to_none']:7.2f} {res['bytes_per_plan']:11.0f} {res['dropped']:8d}"
         )
     both = results[-1]["ratio_to_none"]
     assert isinstance(both, float)
@@ -163,6 +199,7 @@ def main() -> int:
             {
                 "machine": machine(),
                 "requests": args.requests,
+                "rounds": args.rounds,
                 "conditions": results,
                 "target": {
                     "both_p50_over_none_at_most": TARGET_RATIO,

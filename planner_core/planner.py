@@ -421,20 +421,10 @@ def _emit_level(trace: TraceObserver, ctx: _PartContext, s: _Scored, stats: Leve
             stats.time_ms,
         ),
     )
-    scored = ScoredCandidates(
-        s.n,
-        s.f,
-        ctx.rays[:, s.idx],
-        s.p1,
-        s.p2,
-        s.width,
-        s.curvature,
-        s.parallelism,
-        s.com_distance,
-        s.cost,
-        s.reason_f,
-        ctx.origin,
+    values = np.concatenate(
+        [s.p1, s.p2, np.stack([s.width, s.curvature, s.parallelism, s.com_distance, s.cost])]
     )
+    scored = ScoredCandidates(s.n, s.f, ctx.rays[:, s.idx], values, s.reason_f, ctx.origin)
     emit(trace, "on_candidates", CandidateBatch(idx, stats.level, scored))
 
 

@@ -57,11 +57,25 @@ class Windows:
     def of_cells(level: int, cells: IntArray, *, root: Root, shape: tuple[int, int]) -> Windows:
         """The windows of ``level`` whose row-major cell indices ``iy * 2^level + ix`` are
         ``cells`` (made unique and sorted, i.e. row-major like :func:`expand`)."""
-        cells = np.unique(cells)
+        cells = distinct_cells(cells, level)
         n = 1 << level
         ix, iy = cells % n, cells // n
         x0, y0, x1, y1 = _bounds(ix, iy, level, root, shape)
         return Windows(level, ix, iy, x0, y0, x1, y1, root.side / n)
+
+
+# Levels whose grid has at most this many cells find their distinct cells with a flag per cell.
+_MARK_CELLS = 1 << 16
+
+
+def distinct_cells(cells: IntArray, level: int) -> IntArray:
+    """The distinct row-major cell indices of ``level`` among ``cells``, sorted."""
+    if 4**level <= _MARK_CELLS:
+        # A flag per grid cell: cheaper than sorting.
+        marks = np.zeros(4**level, bool)
+        marks[cells] = True
+        return marks.nonzero()[0].astype(np.int64)
+    return np.unique(cells)
 
 
 def summed_area(values: NDArray[np.float32]) -> NDArray[np.float32]:

@@ -14,11 +14,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner_core.encoding import BACKGROUND, INTERIOR
-from planner_core.quadtree import IntArray, Root, Windows
+from planner_core.quadtree import IntArray, Root, Windows, distinct_cells
 
 FloatArray = NDArray[np.float64]
-# Levels whose grid has at most this many cells count their windows with a flag per cell.
-_MARK_CELLS = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -126,17 +124,10 @@ class LevelPlan:
 
     def window_counts(self, first: int, last: int) -> list[int]:
         """Number of kept windows (cells holding boundary) of levels ``first..last``."""
-        out = []
-        for level in range(first, last + 1):
-            cells = self.cells[:, level - 1]
-            if 4**level <= _MARK_CELLS:
-                # Mark the cells in a flag per grid cell: cheaper than sorting.
-                marks = np.zeros(4**level, bool)
-                marks[cells] = True
-                out.append(int(np.count_nonzero(marks)))
-            else:
-                out.append(int(np.unique(cells).size))
-        return out
+        return [
+            int(distinct_cells(self.cells[:, level - 1], level).size)
+            for level in range(first, last + 1)
+        ]
 
 
 @functools.lru_cache(maxsize=16)

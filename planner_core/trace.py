@@ -131,27 +131,35 @@ class ScoredCandidates:
     ``kept``). :class:`CandidateBatch` expands them into full (N,) arrays when asked.
 
     ``rays`` is (4, N): each first contact's boundary-pixel centre (x, y, crop px) and its unit
-    inward normal (0 where unclear); ``p1`` and ``p2`` are (2, k) rows x, y (crop px);
-    ``offset_xy`` moves crop to image coordinates.
+    inward normal (0 where unclear). ``values`` is (9, k) float64, rows :data:`VALUE_ROWS`:
+    both contacts (crop px), the width and the features, the cost. ``reason`` is (k,) uint8;
+    ``offset_xy`` moves crop to image coordinates. (Few arrays: the service pickles every
+    level's to its recorder.)
     """
+
+    VALUE_ROWS = (
+        "p1_x",
+        "p1_y",
+        "p2_x",
+        "p2_y",
+        "width_px",
+        "curvature",
+        "parallelism",
+        "com_distance",
+        "cost",
+    )
 
     n: int
     kept: NDArray[np.int64]
     rays: NDArray[np.float64]
-    p1: NDArray[np.float64]
-    p2: NDArray[np.float64]
-    width_px: NDArray[np.float64]
-    curvature: NDArray[np.float64]
-    parallelism: NDArray[np.float64]
-    com_distance: NDArray[np.float64]
-    cost: NDArray[np.float64]
+    values: NDArray[np.float64]
     reason: NDArray[np.uint8]
     offset_xy: tuple[int, int]
 
-    def full(self, values: NDArray[np.float64]) -> NDArray[np.float64]:
-        """(N,) ``values`` of the kept candidates at their positions, NaN elsewhere."""
+    def row(self, name: str) -> NDArray[np.float64]:
+        """(N,) values of row ``name`` at the kept candidates' positions, NaN elsewhere."""
         out = np.full(self.n, np.nan)
-        out[self.kept] = values
+        out[self.kept] = self.values[self.VALUE_ROWS.index(name)]
         return out
 
 
@@ -177,7 +185,7 @@ class CandidateBatch:
         """(N, 2) first contacts, image px."""
         s = self.scored
         p1 = (s.rays[:2] - 0.5 * s.rays[2:]).T
-        p1[s.kept] = s.p1.T
+        p1[s.kept] = s.values[0:2].T
         return p1 + np.array(s.offset_xy, np.float64)
 
     @functools.cached_property
@@ -185,33 +193,33 @@ class CandidateBatch:
         """(N, 2) opposite contacts, image px (NaN: none)."""
         s = self.scored
         p2 = np.full((s.n, 2), np.nan)
-        p2[s.kept] = s.p2.T
+        p2[s.kept] = s.values[2:4].T
         return p2 + np.array(s.offset_xy, np.float64)
 
     @functools.cached_property
     def width_px(self) -> NDArray[np.float64]:
         """(N,) contact distance, px."""
-        return self.scored.full(self.scored.width_px)
+        return self.scored.row("width_px")
 
     @functools.cached_property
     def curvature(self) -> NDArray[np.float64]:
         """(N,) curvature feature."""
-        return self.scored.full(self.scored.curvature)
+        return self.scored.row("curvature")
 
     @functools.cached_property
     def parallelism(self) -> NDArray[np.float64]:
         """(N,) parallelism feature, rad."""
-        return self.scored.full(self.scored.parallelism)
+        return self.scored.row("parallelism")
 
     @functools.cached_property
     def com_distance(self) -> NDArray[np.float64]:
         """(N,) distance of the axis from the centroid over the part's radius."""
-        return self.scored.full(self.scored.com_distance)
+        return self.scored.row("com_distance")
 
     @functools.cached_property
     def cost(self) -> NDArray[np.float64]:
         """(N,) cost."""
-        return self.scored.full(self.scored.cost)
+        return self.scored.row("cost")
 
     @functools.cached_property
     def reason(self) -> NDArray[np.uint8]:

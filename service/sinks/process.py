@@ -78,7 +78,13 @@ def _child(specs: list[WriterSpec], pipe: Any, written: Any, failures: Any) -> N
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     # Recording must not slow the answers: on a busy machine the planners get the CPU first,
     # and the recorder catches up when there is time (or its bounded backlog drops, counted).
-    os.nice(10)
+    # SCHED_IDLE runs it only on a core nothing else wants (nice 10 still took ~10% of the
+    # planner's core, measured); nice 10 where that policy is missing. Threads the writers
+    # start (rerun's) inherit it.
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError):
+        os.nice(10)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s %(message)s")
     writers = []
     for spec in specs:

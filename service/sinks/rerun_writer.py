@@ -8,7 +8,8 @@ Entities (image pixel coordinates throughout, under ``camera/``):
 - ``camera/candidates/level_{L}``: every candidate's first contact (Points2D, coloured by
   cost; class id = :class:`planner_core.Reason`, whose name the viewer shows).
 - ``camera/pairs/level_{L}``: each candidate's contact pair (LineStrips2D).
-- ``camera/grasp/part_{i}``: the chosen grasp of part i: its axis and both finger rectangles.
+- ``camera/grasp``: the chosen grasp of every part: its axis and both finger rectangles,
+  labelled with the part, its cost and level.
 - ``timing/level_{L}`` and ``timing/total``: milliseconds (Scalars); ``log``: TextLog.
 
 Timelines: ``frame`` (the camera's frame id), ``query`` (the plan's sequence number),
@@ -40,7 +41,7 @@ APPLICATION_ID = "quadgrasp"
 def blueprint() -> rrb.Blueprint:
     """The layout the viewer opens on: the image with overlays (tabs: the plan, the contact
     pairs, the boundary image), the timings and the log."""
-    grasps = "+ /camera/grasp/**"
+    grasps = "+ /camera/grasp"
     views = rrb.Tabs(
         rrb.Spatial2DView(
             origin="camera",
@@ -82,12 +83,20 @@ def _annotations() -> rr.AnnotationContext:
     )
 
 
-def _cost_colours(cost: NDArray[np.float64]) -> NDArray[np.uint8]:
-    """Green (cost 0) to red (cost >= 1.4); grey where there is no cost."""
+# Colours packed 0xRRGGBBAA: the kept windows; a grasp's axis and its two fingers.
+_WINDOW_RGBA = np.array([0x4682FFFF], np.uint32)
+_GRASP_RGBA = np.array([0x3CFF3CFF, 0x00A0FFFF, 0x00A0FFFF], np.uint32)
+
+
+def _cost_colours(cost: NDArray[np.float64]) -> NDArray[np.uint32]:
+    """Green (cost 0) to red (cost >= 1.4); grey where there is no cost. Packed 0xRRGGBBAA,
+    as rerun stores colours (it takes these without converting them)."""
     t = np.clip(np.nan_to_num(cost, nan=-1.0) / 1.4, 0.0, 1.0)
-    rgb = np.stack([255 * t, 255 * (1 - t), np.full_like(t, 40)], axis=1)
-    rgb[np.isnan(cost)] = 150
-    return rgb.astype(np.uint8)
+    r = np.rint(255 * t).astype(np.uint32)
+    g = np.rint(255 * (1 - t)).astype(np.uint32)
+    rgba = (r << np.uint32(24)) | (g << np.uint32(16)) | np.uint32(40 << 8 | 0xFF)
+    rgba[np.isnan(cost)] = 0x969696FF
+    return rgba.astype(np.uint32)
 
 
 class RerunWriter:
@@ -203,7 +212,7 @@ class RerunWriter:
             boxes = np.concatenate([e.windows_xyxy for e in events]) if events else np.zeros((0, 4))
             rec.log(
                 f"camera/windows/level_{level}",
-                rr.Boxes2D(array=boxes, array_format=rr.Box2DFormat.XYXY, colors=[(70, 130, 255)]),
+                rr.Boxes2D(array=boxes, array_format=rr.Box2DFormat.XYXY, colors=_WINDOW_RGBA),
             )
             if batches:
                 p1 = np.concatenate([b.p1 for b in batches])
@@ -212,15 +221,16 @@ class RerunWriter:
                 reason = np.concatenate([b.reason for b in batches]).astype(np.uint16)
                 # The reason's name comes from the annotation context (class ids): no
                 # per-candidate strings to build on this thread.
+                colours = _cost_colours(cost)
                 rec.log(
                     f"camera/candidates/level_{level}",
-                    rr.Points2D(p1, colors=_cost_colours(cost), class_ids=reason, radii=2.0),
+                    rr.Points2D(p1, colors=colours, class_ids=reason, radii=2.0),
                 )
                 ok = np.isfinite(p2).all(axis=1)
                 strips = np.stack([p1[ok], p2[ok]], axis=1)
                 rec.log(
                     f"camera/pairs/level_{level}",
-                    rr.LineStrips2D(strips, colors=_cost_colours(cost[ok]), radii=0.5),
+                    rr.LineStrips2D(strips, colors=colours[ok], radii=0.5),
                 )
             rec.log(f"timing/level_{level}", rr.Scalars(sum(e.time_ms for e in events)))
         if bundle.result is not None:
@@ -233,29 +243,35 @@ class RerunWriter:
         rec.set_time("frame", sequence=bundle.context.frame_id)
         rec.set_time("query", sequence=bundle.context.sequence)
         rec.set_time("stamp", timestamp=bundle.context.stamp_ns * 1e-9)
+        # Every part's grasp in one entity, replaced by each plan: one call, and no grasp of a
+        # part the previous plan had lingers.
+        strips: list[NDArray[np.float64]] = []
+        labels: list[str] = []
         for choice in bundle.choices:
-            path = f"camera/grasp/part_{choice.part_index}"
             g = choice.grasp
             if g is None:
-                rec.log(path, rr.Clear(recursive=True))
                 continue
             d = np.subtract(g.p2, g.p1)
             u = d / max(float(np.hypot(*d)), 1e-9)
-            strips = [np.array([g.p1, g.p2])]
+            strips.append(np.array([g.p1, g.p2]))
             for contact, out in ((g.p1, -u), (g.p2, u)):
                 corners = finger_corners(
                     contact, (float(out[0]), float(out[1])), bundle.gripper_of(choice.part_index)
                 )
                 strips.append(np.vstack([corners, corners[:1]]))
+            labels += [f"#{choice.part_index} c={g.cost:.2f} L{g.level}", "", ""]
+        if strips:
             rec.log(
-                path,
+                "camera/grasp",
                 rr.LineStrips2D(
                     strips,
-                    colors=[(60, 255, 60), (0, 160, 255), (0, 160, 255)],
-                    labels=[f"#{choice.part_index} c={g.cost:.2f} L{g.level}", "", ""],
+                    colors=np.tile(_GRASP_RGBA, len(strips) // 3),
+                    labels=labels,
                     radii=1.0,
                 ),
             )
+        elif bundle.choices:
+            rec.log("camera/grasp", rr.Clear(recursive=False))
         if bundle.result is not None:
             rec.log(
                 "log",

@@ -298,11 +298,10 @@ def test_result_annotation_shows_axis_fingers_and_cost(bundle: PlanBundle, writt
 def test_nan_is_null_in_json(bundle: PlanBundle, tmp_path: Path) -> None:
     at, batch = next((j, b) for j, b in enumerate(bundle.candidates) if b.scored.kept.size)
     s = batch.scored
-    p2 = s.p2.copy()
-    p2[:, 0] = np.nan
-    cost = s.cost.copy()
-    cost[0] = np.inf
-    nan_batch = dataclasses.replace(batch, scored=dataclasses.replace(s, p2=p2, cost=cost))
+    values = s.values.copy()
+    values[2:4, 0] = np.nan  # p2
+    values[s.VALUE_ROWS.index("cost"), 0] = np.inf
+    nan_batch = dataclasses.replace(batch, scored=dataclasses.replace(s, values=values))
     candidates = list(bundle.candidates)
     candidates[at] = nan_batch
     nan_bundle = dataclasses.replace(bundle, candidates=candidates)

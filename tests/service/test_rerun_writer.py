@@ -56,7 +56,7 @@ def test_every_level_and_candidate_is_recorded(tmp_path: Path) -> None:
         assert rows[f"/camera/pairs/level_{level}"] == n
         assert rows[f"/timing/level_{level}"] == n
     assert rows["/timing/total"] == 2
-    assert rows["/camera/grasp/part_0"] == 2
+    assert rows["/camera/grasp"] == 2
     assert rows["/log"] == 2
     # And the number of candidate points logged equals the trace's.
     points = 0
