@@ -4,8 +4,12 @@
                                                 exit 1 on any difference from the recorded reply
     grasp-replay FILE.mcap --rrd OUT.rrd        the session as a Rerun recording
     grasp-replay FILE.mcap --republish [--connect ENDPOINT] [--speed 1.0]
+                 [--tls-root-ca PEM [--tls-cert PEM --tls-key PEM]]
+                 [--user NAME --password-file FILE]
                                                 publish the frames and re-send the queries to a
-                                                live service, at the recorded pace
+                                                live service, at the recorded pace (on a
+                                                secured cell, as one identity allowed both to
+                                                publish frames and to plan: docs/security.md)
     grasp-replay FILE.mcap --summary            the session's golden summary (JSON)
 
 Files cut short by a crash are read up to their last complete chunk.
@@ -31,7 +35,9 @@ from mcap.exceptions import McapError
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 from numpy.typing import NDArray
+from quadgrasp_client.cli import add_security_arguments, security_from_args
 from quadgrasp_client.protocol import FrameInfo, PartSelector
+from quadgrasp_client.session import Credentials, TlsClientSettings
 
 from planner_core import Gripper, PlannerConfig, PlannerError
 from planner_core.result import strip_timing
@@ -277,15 +283,25 @@ def to_rrd(path: Path, out: Path) -> int:
 
 
 def republish(
-    path: Path, *, connect: Sequence[str], cell: str, speed: float, timeout_s: float
+    path: Path,
+    *,
+    connect: Sequence[str],
+    cell: str,
+    speed: float,
+    timeout_s: float,
+    tls: TlsClientSettings | None = None,
+    credentials: Credentials | None = None,
 ) -> int:
     """Publish each recorded frame and re-send its query to a live service, at the recorded
-    pace (``speed`` x); 0 when every query was answered."""
+    pace (``speed`` x); 0 when every query was answered. ``tls`` and ``credentials`` are the
+    client's for a secured cell (one identity both publishes and queries)."""
     from quadgrasp_client import CameraPublisher, GraspClient, QuadgraspError
 
     publishers: dict[str, CameraPublisher] = {}
     answered = failed = 0
-    with GraspClient(cell, connect=connect, timeout_s=timeout_s) as client:
+    with GraspClient(
+        cell, connect=connect, timeout_s=timeout_s, tls=tls, credentials=credentials
+    ) as client:
         client.wait_for_service()
         start_wall = time.monotonic()
         start_log: int | None = None
@@ -299,7 +315,9 @@ def republish(
                     continue
                 camera = str(req["camera"])
                 if camera not in publishers:
-                    publishers[camera] = CameraPublisher(camera, cell=cell, connect=connect)
+                    publishers[camera] = CameraPublisher(
+                        camera, cell=cell, connect=connect, tls=tls, credentials=credentials
+                    )
                 publishers[camera].publish(
                     plan.image, frame_id=int(req["frame_id"]), stamp_ns=int(req["stamp_ns"])
                 )
@@ -360,6 +378,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--cell", default="cell0")
     p.add_argument("--speed", type=float, default=1.0, help="with --republish: pace factor")
     p.add_argument("--timeout", type=float, default=10.0)
+    add_security_arguments(p)
     args = p.parse_args(argv)
     if not args.file.is_file():
         print(f"grasp-replay: no such file {args.file}", file=sys.stderr)
@@ -374,13 +393,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.speed > 0:
         print("grasp-replay: --speed must be > 0", file=sys.stderr)
         return 2
-    return republish(
-        args.file,
-        connect=args.connect or ["tcp/127.0.0.1:7447"],
-        cell=args.cell,
-        speed=args.speed,
-        timeout_s=args.timeout,
-    )
+    from quadgrasp_client import QuadgraspError
+
+    try:
+        tls, credentials = security_from_args(p, args)
+        return republish(
+            args.file,
+            connect=args.connect or ["tcp/127.0.0.1:7447"],
+            cell=args.cell,
+            speed=args.speed,
+            timeout_s=args.timeout,
+            tls=tls,
+            credentials=credentials,
+        )
+    except QuadgraspError as exc:  # no session (refused, unreachable), no service
+        print(f"grasp-replay: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -82,7 +82,13 @@ def _make_leaf(folder: Path, ca: str, name: str, *, san: str) -> None:
     )  # fmt: skip
 
 
-PASSWORDS = {"cam0": "cam0-pw", "ctl0": "ctl0-pw", "svc-a": "svc-a-pw", "svc-b": "svc-b-pw"}
+PASSWORDS = {
+    "cam0": "cam0-pw",
+    "ctl0": "ctl0-pw",
+    "svc-a": "svc-a-pw",
+    "svc-b": "svc-b-pw",
+    "rep0": "rep0-pw",
+}
 
 
 @dataclass(frozen=True)
@@ -657,3 +663,56 @@ def test_grasp_client_cli_passes_tls_and_credentials(
     assert "cannot open a zenoh session" in results["bad"].stderr
     assert results["half"].returncode == 2
     assert "--password-file" in results["half"].stderr
+
+
+@needs_openssl
+def test_grasp_replay_republishes_to_a_secured_cell(pki: Pki, tmp_path: Path) -> None:
+    """grasp-replay --republish over TLS as an identity allowed to publish frames and plan;
+    without credentials the session is refused: a clear message, exit 2, nothing sent."""
+    toml = tmp_path / "replay.toml"
+    toml.write_text(
+        _secure_toml(pki, tmp_path).read_text()
+        + """
+[[zenoh.access_control.grants]]
+id = "replay"
+usernames = ["rep0"]
+allow = ["publish_frames", "plan", "health"]
+"""
+    )
+    svc = start_service(
+        "--config",
+        str(toml),
+        listen=f"tls/127.0.0.1:{free_port()}",
+        tls=pki.tls(),
+        credentials=_creds("ctl0"),
+        log_path=tmp_path / "svc.log",
+    )
+    recordings = Path(__file__).resolve().parents[2] / "recordings"
+    session = tmp_path / "shapes.mcap"
+    shutil.copy(recordings / "shapes.mcap", session)
+    base = [
+        sys.executable, "-m", "service.replay", str(session), "--republish", "--connect",
+        svc.endpoint, "--tls-root-ca", str(pki.path("ca.pem")), "--speed", "50",
+        "--timeout", "3",
+    ]  # fmt: skip
+    try:
+        good = subprocess.run(
+            [*base, "--user", "rep0", "--password-file", str(pki.path("rep0.password"))],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            check=False,
+        )
+        refused = subprocess.run(base, capture_output=True, text=True, timeout=120, check=False)
+        with GraspClient(
+            connect=[svc.endpoint], tls=pki.tls(), credentials=_creds("ctl0"), timeout_s=10
+        ) as client:
+            served = client.health()["plans_served"]
+    finally:
+        assert svc.stop() == 0, svc.log()
+    golden = json.loads((recordings / "shapes.summary.json").read_text())
+    assert good.returncode == 0, good.stdout + good.stderr
+    assert f"{golden['planned']} queries answered, 0 failed" in good.stdout
+    assert refused.returncode == 2, refused.stdout + refused.stderr
+    assert "cannot open a zenoh session" in refused.stderr
+    assert served == golden["planned"]

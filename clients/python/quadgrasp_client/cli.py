@@ -39,6 +39,48 @@ from quadgrasp_client.session import DEFAULT_ENDPOINT, Credentials, TlsClientSet
 _IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg"}
 
 
+def add_security_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the options of a secured cell (docs/security.md) to a command line: ``--tls-root-ca
+    PEM [--tls-cert PEM --tls-key PEM] [--user NAME --password-file FILE]``. Read them back
+    with :func:`security_from_args`."""
+    sec = parser.add_argument_group("security (see docs/security.md)")
+    sec.add_argument(
+        "--tls-root-ca",
+        type=Path,
+        metavar="PEM",
+        help="connect over TLS (tls/ endpoints), trusting this CA certificate",
+    )
+    sec.add_argument("--tls-cert", type=Path, metavar="PEM", help="client certificate (mTLS)")
+    sec.add_argument("--tls-key", type=Path, metavar="PEM", help="its private key (mTLS)")
+    sec.add_argument("--user", help="user name for Zenoh user/password authentication")
+    sec.add_argument(
+        "--password-file",
+        type=Path,
+        metavar="FILE",
+        help="file whose first line is the user's password (never a password on the command line)",
+    )
+
+
+def security_from_args(
+    parser: argparse.ArgumentParser, args: argparse.Namespace
+) -> tuple[TlsClientSettings | None, Credentials | None]:
+    """The TLS settings and credentials that :func:`add_security_arguments`'s options ask for.
+
+    Usage errors (``--user`` without ``--password-file``, a client certificate without a CA)
+    exit 2 through ``parser.error``; an unreadable password file raises
+    :class:`~quadgrasp_client.session.SessionConfigError`.
+    """
+    if (args.user is None) != (args.password_file is None):
+        parser.error("--user and --password-file go together")
+    if args.tls_root_ca is None and (args.tls_cert is not None or args.tls_key is not None):
+        parser.error("--tls-cert and --tls-key need --tls-root-ca")
+    tls = None
+    if args.tls_root_ca is not None:
+        tls = TlsClientSettings(args.tls_root_ca, args.tls_cert, args.tls_key)
+    creds = None if args.user is None else Credentials.from_file(args.user, args.password_file)
+    return tls, creds
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The command line."""
     common = argparse.ArgumentParser(add_help=False)
@@ -58,22 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="seconds to wait for a service and for each reply (default 5)",
     )
-    sec = common.add_argument_group("security (see docs/security.md)")
-    sec.add_argument(
-        "--tls-root-ca",
-        type=Path,
-        metavar="PEM",
-        help="connect over TLS (tls/ endpoints), trusting this CA certificate",
-    )
-    sec.add_argument("--tls-cert", type=Path, metavar="PEM", help="client certificate (mTLS)")
-    sec.add_argument("--tls-key", type=Path, metavar="PEM", help="its private key (mTLS)")
-    sec.add_argument("--user", help="user name for Zenoh user/password authentication")
-    sec.add_argument(
-        "--password-file",
-        type=Path,
-        metavar="FILE",
-        help="file whose first line is the user's password (never a password on the command line)",
-    )
+    add_security_arguments(common)
     p = argparse.ArgumentParser(
         prog="grasp-client",
         description=__doc__,
@@ -178,21 +205,6 @@ def _files(source: Path) -> list[Path]:
     return files
 
 
-def _security(
-    parser: argparse.ArgumentParser, args: argparse.Namespace
-) -> tuple[TlsClientSettings | None, Credentials | None]:
-    """The TLS settings and credentials the options ask for (usage errors exit 2)."""
-    if (args.user is None) != (args.password_file is None):
-        parser.error("--user and --password-file go together")
-    if args.tls_root_ca is None and (args.tls_cert is not None or args.tls_key is not None):
-        parser.error("--tls-cert and --tls-key need --tls-root-ca")
-    tls = None
-    if args.tls_root_ca is not None:
-        tls = TlsClientSettings(args.tls_root_ca, args.tls_cert, args.tls_key)
-    creds = None if args.user is None else Credentials.from_file(args.user, args.password_file)
-    return tls, creds
-
-
 def _publish(
     args: argparse.Namespace,
     connect: list[str],
@@ -232,7 +244,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     connect = args.connect or [DEFAULT_ENDPOINT]
     try:
-        tls, credentials = _security(parser, args)
+        tls, credentials = security_from_args(parser, args)
         if args.command == "publish":
             return _publish(args, connect, tls, credentials)
         with GraspClient(
