@@ -12,7 +12,7 @@ Requests come back to back, so the recorder (about twice a plan's CPU per plan w
 falls behind and works all the time on the other core; its backlog here is sized to drop
 nothing (the service's default, record_queue_depth = 64, would drop and count).
 
-    .venv/bin/python bench/logging.py [--requests 300] [--rounds 3]
+    .venv/bin/python bench/logging.py [--requests 300] [--rounds 5]
 """
 
 from __future__ import annotations
@@ -102,7 +102,7 @@ def main() -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument("--requests", type=int, default=300)
-    p.add_argument("--rounds", type=int, default=3)
+    p.add_argument("--rounds", type=int, default=5)
     p.add_argument("--out", type=Path, default=Path("bench/results/logging.json"))
     args = p.parse_args()
     # As the service does (Service.start): one OpenCV thread per planning thread. OpenCV's pool

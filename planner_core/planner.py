@@ -25,7 +25,7 @@ from planner_core.features import (
 )
 from planner_core.image import as_grey
 from planner_core.opposite import EDGE_RESOLUTION_PX, InsideMap, inward_sign, opposite_contacts
-from planner_core.quadtree import IntArray, Root
+from planner_core.quadtree import IntArray, Root, distinct_cells
 from planner_core.ranking import distinct_best
 from planner_core.result import (
     Grasp,
@@ -404,9 +404,8 @@ def _emit_level(trace: TraceObserver, ctx: _PartContext, s: _Scored, stats: Leve
     """Send one level's window and candidate events; they hold the planner's compact arrays and
     build their image-coordinate arrays only when an observer reads them."""
     idx = ctx.region.index
-    windows = KeptWindows(
-        stats.level, ctx.plan.cells[:, stats.level - 1], ctx.root, ctx.encoded.shape, ctx.origin
-    )
+    cells = distinct_cells(ctx.plan.cells[:, stats.level - 1], stats.level)
+    windows = KeptWindows(stats.level, cells, ctx.root, ctx.encoded.shape, ctx.origin)
     size_px = ctx.root.side / (1 << stats.level)
     emit(
         trace,

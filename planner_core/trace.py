@@ -66,10 +66,10 @@ class PartEvent:
 
 @dataclass(frozen=True)
 class KeptWindows:
-    """The kept windows of one level of one part, as the planner has them: the row-major grid
-    cell index ``iy * 2^level + ix`` of each of the part's boundary pixels (repeated, unsorted),
-    the quadtree's root and the crop. :meth:`xyxy` turns them into boxes when asked, so that
-    emitting a level costs the planner nothing more than a reference."""
+    """The kept windows of one level of one part, as the planner has them: their row-major
+    grid cell indices ``iy * 2^level + ix`` (distinct, sorted), the quadtree's root and the
+    crop. :meth:`xyxy` turns them into boxes when asked, so that emitting a level costs the
+    planner little."""
 
     level: int
     cells: NDArray[np.int64]

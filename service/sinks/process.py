@@ -6,7 +6,7 @@ planner; in a child process it runs on the other core.
 
 The service's side pickles each bundle and writes it into a pipe to the recorder from the thread
 that planned it, never blocking: what the pipe cannot take at once waits in a bounded backlog,
-sent by the next submit or by a drain thread that runs only while there is a backlog; a full
+sent by the next submit or, every 20 ms while there is a backlog, by a drain thread; a full
 backlog drops the bundle and counts it. (A ``multiprocessing.Queue`` was used first: its feeder
 thread woke for every bundle, and that ping-pong between the planning thread and the feeder,
 each moved between the two cores, cost the planning thread ~3 ms of CPU per plan of the demo
@@ -55,6 +55,9 @@ class WriterSpec:
 _HEADER = struct.Struct("!Q")
 # The pipe's capacity asked for (Linux's default unprivileged maximum): two demo-tray bundles.
 _PIPE_BYTES = 1 << 20
+# While bundles wait for room in the pipe, how often the drain thread tops it up (s): 1 MiB
+# every 20 ms is ~90 demo-tray bundles a second, more than the writers take.
+_DRAIN_PERIOD_S = 0.02
 # How often the recorder checks that the service is still there while the pipe is quiet.
 _PARENT_CHECK_S = 1.0
 
@@ -172,10 +175,11 @@ class ProcessSinkHub:
             if self._closed or len(self._backlog) >= self._depth:
                 self.dropped += 1
                 return False
+            was_idle = not self._backlog
             self._backlog.append(memoryview(_HEADER.pack(len(payload)) + payload))
             self._flush_locked()
-            if self._backlog:
-                self._wake.notify()
+            if self._backlog and was_idle:
+                self._wake.notify()  # a backlog begins: the drain thread keeps an eye on it
             return True
 
     def _flush_locked(self) -> None:
@@ -196,17 +200,18 @@ class ProcessSinkHub:
             self._backlog.popleft()
 
     def _drain_loop(self) -> None:
-        """While there is a backlog, write it as the pipe empties (idle otherwise)."""
+        """While there is a backlog, top the pipe up every ``_DRAIN_PERIOD_S`` (idle otherwise).
+
+        Not each time the pipe has room: a thread woken for every chunk the recorder reads
+        would ping-pong with the planning threads as the queue's feeder thread did, and while
+        plans keep coming their submits top the pipe up anyway.
+        """
         with self._lock:
             while not self._closed:
                 if not self._backlog:
                     self._wake.wait()
                     continue
-                self._lock.release()
-                try:
-                    select.select([], [self._fd], [], 0.05)
-                finally:
-                    self._lock.acquire()
+                self._wake.wait(_DRAIN_PERIOD_S)
                 self._flush_locked()
 
     def stats(self) -> dict[str, int]:
