@@ -120,7 +120,13 @@ def _child(specs: list[WriterSpec], pipe: Any, written: Any, failures: Any) -> N
         if payload is None:
             _log.warning("service process gone mid-bundle; closing the recordings")
             break
-        failed = write_all(writers, pickle.loads(payload))
+        try:
+            bundle = pickle.loads(payload)
+        except Exception:  # e.g. a class the recorder cannot import: this bundle alone
+            _log.warning("a recorded plan could not be unpickled; skipped", exc_info=True)
+            failed = len(writers)
+        else:
+            failed = write_all(writers, bundle)
         with failures.get_lock():
             failures.value += failed
         with written.get_lock():
@@ -169,8 +175,19 @@ class ProcessSinkHub:
         self._drain.start()
 
     def submit(self, bundle: PlanBundle) -> bool:
-        """Queue a bundle for writing; False (and counted) when the backlog is full."""
-        payload = pickle.dumps(bundle, protocol=pickle.HIGHEST_PROTOCOL)
+        """Queue a bundle for writing; False (and counted as dropped) when the backlog is full
+        or the bundle cannot be pickled (logged: a recording never fails a plan)."""
+        with self._lock:
+            if self._closed or len(self._backlog) >= self._depth:
+                self.dropped += 1
+                return False
+        try:
+            payload = pickle.dumps(bundle, protocol=pickle.HIGHEST_PROTOCOL)
+        except Exception:
+            _log.warning("a plan could not be pickled for the recorder", exc_info=True)
+            with self._lock:
+                self.dropped += 1
+            return False
         with self._lock:
             if self._closed or len(self._backlog) >= self._depth:
                 self.dropped += 1

@@ -270,7 +270,7 @@ class RerunWriter:
                     radii=1.0,
                 ),
             )
-        elif bundle.choices:
+        elif bundle.choices or bundle.result is not None:  # a plan without any grasp
             rec.log("camera/grasp", rr.Clear(recursive=False))
         if bundle.result is not None:
             rec.log(

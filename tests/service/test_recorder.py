@@ -101,3 +101,16 @@ def test_after_close_bundles_are_dropped(tmp_path: Path) -> None:
     hub.close()  # twice is harmless
     assert hub.stats()["dropped"] == 1
     assert len(_lines(out)) == 2
+
+
+def test_a_bundle_that_does_not_pickle_is_dropped_not_raised(tmp_path: Path) -> None:
+    out = tmp_path / "pickle.jsonl"
+    hub = ProcessSinkHub([WriterSpec(DIGEST, {"path": str(out)})])
+    bad = _bundle("circle", 0)
+    bad.reply = {"oops": lambda: None}  # a bug somewhere: recording must not fail the plan
+    assert not hub.submit(bad)
+    assert hub.submit(_bundle("circle", 1))
+    hub.close()
+    assert hub.stats()["dropped"] == 1
+    assert hub.stats()["written"] == 1
+    assert [d["sequence"] for d in _lines(out)[:-1]] == [1]  # type: ignore[index]
