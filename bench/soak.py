@@ -327,7 +327,16 @@ def _soak(
         health = client.health(svc.service_id)
 
     every = Tally.combined(tallies)
+    cpu_total = (
+        cpu_after[str(svc.proc.pid)]
+        - cpu_before.get(str(svc.proc.pid), 0.0)
+        + sum(v - cpu_before.get(k, 0.0) for k, v in cpu_after.items() if k != str(svc.proc.pid))
+        + bench_cpu
+    )
     return {
+        # Everything on the machine that this soak runs (service, planners, clients, camera).
+        "cores_used": cpu_total / wall,
+        "cpu_ms_per_plan": cpu_total / max(every.ok, 1) * 1e3,
         "clients": clients,
         "requests_per_client": requests,
         "warmup_per_client": warmup,
@@ -446,7 +455,8 @@ def print_phase(r: dict[str, Any]) -> None:
     print(
         f"        CPU s per s of soak: service {cpu['service'] / r['wall_s']:.2f}, children "
         + ", ".join(f"{v / r['wall_s']:.2f}" for v in cpu["children"].values())
-        + f"; bench process (clients, camera) {cpu['bench_process'] / r['wall_s']:.2f}"
+        + f"; bench process (clients, camera) {cpu['bench_process'] / r['wall_s']:.2f}; "
+        f"in all {r['cores_used']:.2f} cores, {r['cpu_ms_per_plan']:.2f} ms of CPU a plan"
     )
     print(
         f"        camera: {r['camera']['published']} frames, {r['camera']['late_frames']} late; "
@@ -509,6 +519,10 @@ def main() -> int:
         "local_plan_ms_median": local_ms,
         "phases": {"single": single, "full": full},
         "speedup": full["plans_per_s"] / single["plans_per_s"],
+        # The speed-up the full phase could reach if it spent no more CPU a plan than the
+        # single phase: the machine's cores over the cores the single phase keeps busy
+        # (its clients and camera run on the same cores).
+        "speedup_ceiling": (os.cpu_count() or 1) / single["cores_used"],
         "targets": tg,
         "targets_met": all(t["met"] for t in tg.values()),
         "run_time_s": time.perf_counter() - t_start,
@@ -521,7 +535,9 @@ def main() -> int:
     print_phase(full)
     print(
         f"\nspeedup full / single: {res['speedup']:.2f}x (a plan of the scene mix takes "
-        f"{local_ms['mean']:.2f} ms here on one thread)"
+        f"{local_ms['mean']:.2f} ms here on one thread); at most "
+        f"{res['speedup_ceiling']:.2f}x with no more CPU a plan than the single phase "
+        f"({os.cpu_count()} cores / {single['cores_used']:.2f} busy in the single phase)"
     )
     for k, v in tg.items():
         print(f"{'PASS' if v['met'] else 'FAIL'} {k}: {v['description']}")
