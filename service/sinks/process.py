@@ -261,10 +261,11 @@ class ProcessSinkHub:
             with self._lock:
                 self._flush_locked()
         with self._lock:
-            if self._backlog:
-                _log.warning("recorder backlog stuck; stopping the recorder")
-                self.dropped += max(len(self._backlog) - 1, 0)
-                self._backlog.clear()
+            stuck = len(self._backlog)
+            self.dropped += max(stuck - 1, 0)  # the end mark is no bundle
+            self._backlog.clear()
+        if stuck:  # logged outside the lock: a log handler may record through this hub
+            _log.warning("recorder backlog stuck; stopping the recorder")
         self._drain.join(timeout=5)
         self._conn.close()
         self._proc.join(timeout=timeout_s)
