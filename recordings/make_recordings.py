@@ -19,20 +19,13 @@ from pathlib import Path
 import numpy as np
 from quadgrasp_client import CameraPublisher, GraspClient, PartSelector, ServiceError
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent))  # the tests' table scenes, for the calibrated session
+from planner_core.scenes import demo_scene, make_part, render_scene
+from service.demo import demo_tray
+from service.process import start_service
+from service.replay import summary
+from service.tabletop import disc_shader, overhead_camera, rectangle_shader, render, union
 
-from planner_core.scenes import demo_scene, make_part, render_scene  # noqa: E402
-from service.demo import demo_tray  # noqa: E402
-from service.process import start_service  # noqa: E402
-from service.replay import summary  # noqa: E402
-from tests.service.tabletop import (  # noqa: E402
-    disc_shader,
-    overhead_camera,
-    rectangle_shader,
-    render,
-    union,
-)
+HERE = Path(__file__).resolve().parent
 
 
 def _wait_frames(client: GraspClient, count: int) -> None:

@@ -11,8 +11,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from service.tabletop import overhead_camera, rectangle_shader, render
 from tests.conftest import start_service_in
-from tests.service.tabletop import overhead_camera, rectangle_shader, render
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "examples"))

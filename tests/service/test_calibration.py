@@ -15,7 +15,7 @@ from service.calibrate_cli import main as calibrate_main
 from service.calibration import TableMapping
 from service.config import ServiceConfig
 from service.errors import ConfigError
-from tests.service.tabletop import board_shader, overhead_camera, render
+from service.tabletop import board_shader, overhead_camera, render
 
 skimage_data = pytest.importorskip("skimage.data")
 CHESSBOARD = Path(skimage_data.__file__).parent / "chessboard_GRAY.png"

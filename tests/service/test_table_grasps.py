@@ -20,8 +20,7 @@ from service.handler import plan_reply, prepare_plan
 from service.replay import read_plans, verify
 from service.sinks.base import PlanContext, PlanRecorder
 from service.table import GripperSpec
-from tests.conftest import ServiceProcess, start_service_in
-from tests.service.tabletop import (
+from service.tabletop import (
     disc_shader,
     overhead_camera,
     rectangle_boundary_distance_mm,
@@ -29,6 +28,7 @@ from tests.service.tabletop import (
     render,
     union,
 )
+from tests.conftest import ServiceProcess, start_service_in
 
 # The table scene: a 100 x 40 mm bar turned 0.4 rad, and a disc of 25 mm radius.
 BAR_CENTER_MM, BAR_SIZE_MM, BAR_ANGLE = (60.0, 55.0), (100.0, 40.0), 0.4

@@ -1,4 +1,5 @@
-"""Test scenes drawn on the table in mm and rendered through a known camera mapping."""
+"""A simulated camera over the table: scenes drawn in mm, rendered through a known camera
+mapping (TableMapping). For the recordings (recordings/make_recordings.py) and the tests."""
 
 from __future__ import annotations
 
@@ -45,7 +46,7 @@ def render(
     if light_gradient:
         img *= (1.0 - light_gradient) + 1.5 * light_gradient * (xs / (w - 1))
     if blur_sigma_px:
-        img = cv2.GaussianBlur(img, (0, 0), blur_sigma_px)
+        img = np.asarray(cv2.GaussianBlur(img, (0, 0), blur_sigma_px), dtype=np.float64)
     if noise_sigma:
         img += np.random.default_rng(seed).normal(0.0, noise_sigma, img.shape)
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)
@@ -130,7 +131,8 @@ def union(*shaders: Shader) -> Shader:
     """Several bright parts on one dark table (the brightest shade wins)."""
 
     def shade(p: NDArray[np.float64]) -> NDArray[np.float64]:
-        return np.max([s(p) for s in shaders], axis=0)
+        out: NDArray[np.float64] = np.max([s(p) for s in shaders], axis=0)
+        return out
 
     return shade
 
