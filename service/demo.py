@@ -21,7 +21,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from quadgrasp_client import CameraPublisher, GraspClient, UnknownCamera
+from quadgrasp_client import CameraPublisher, GraspClient
 
 from planner_core import Gripper, TraceRecorder, plan_grasp
 from planner_core.overlay import draw_overlay
@@ -74,16 +74,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         ):
             info = camera.publish_file(DEMO_FRAME)
             _log.info("published %s frame_id=%d", DEMO_FRAME.name, info.frame_id)
-            reply = None
-            for _ in range(50):  # the frame may still be in flight: retry briefly
-                try:
-                    reply = client.plan("cam0")
-                    break
-                except UnknownCamera:
-                    time.sleep(0.05)
-            if reply is None:
-                _log.error("the service never received the demo frame")
-                return 1
+            # The frame may still be in flight: wait for the service to count it rather than
+            # query early (a refused query would be in the session's recording as an error).
+            deadline = time.monotonic() + 10.0
+            while client.health()["frames_received"] < 1:
+                if time.monotonic() > deadline:
+                    _log.error("the service never received the demo frame")
+                    return 1
+                time.sleep(0.02)
+            reply = client.plan("cam0")
     finally:
         _log.info("service stopped exit_code=%d", svc.stop())
     print(summarize(reply.raw))

@@ -26,3 +26,15 @@ def test_demo_prints_the_grasps_and_writes_its_files(tmp_path: Path) -> None:
     assert reply["grasp_in_table"]["frame"] == "table"
     for name in ("grasp.png", "session.rrd", "session.mcap"):
         assert (tmp_path / name).stat().st_size > 1000, name
+    # The session holds the one plan and no refused query (the demo waits for its frame).
+    from mcap.reader import make_reader
+
+    with (tmp_path / "session.mcap").open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    counts = {
+        c.topic: summary.statistics.channel_message_counts.get(cid, 0)
+        for cid, c in summary.channels.items()
+    }
+    assert counts["/quadgrasp/reply"] == 1
+    assert counts.get("/quadgrasp/log", 0) == 0
