@@ -13,7 +13,6 @@ import json
 import math
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +20,7 @@ from quadgrasp_client import CameraPublisher, GraspClient, PartSelector, Service
 
 from planner_core.scenes import demo_scene, make_part, render_scene
 from service.demo import demo_tray
-from service.process import start_service
+from service.process import start_service, wait_for_frames
 from service.replay import summary
 from service.tabletop import disc_shader, overhead_camera, rectangle_shader, render, union
 
@@ -31,11 +30,8 @@ HERE = Path(__file__).resolve().parent
 def _wait_frames(client: GraspClient, count: int) -> None:
     """Until the service has received ``count`` frames (without querying, which would record
     refused requests)."""
-    deadline = time.monotonic() + 20
-    while client.health()["frames_received"] < count:
-        if time.monotonic() > deadline:
-            sys.exit("the service did not receive the frames")
-        time.sleep(0.01)
+    if not wait_for_frames(client, count, timeout_s=20.0):
+        sys.exit("the service did not receive the frames")
 
 
 def _plan(client: GraspClient, camera: str, frame_id: int, **kw: object) -> None:

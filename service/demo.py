@@ -15,7 +15,6 @@ import argparse
 import json
 import logging
 import math
-import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -28,7 +27,7 @@ from planner_core.overlay import draw_overlay
 from planner_core.result import strip_timing
 from planner_core.scenes import Scene, make_part, render_scene
 from service.calibration import TableMapping
-from service.process import start_service
+from service.process import start_service, wait_for_frames
 from service.summary import summarize
 from service.table import GripperSpec, describe_in_table
 
@@ -76,12 +75,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             _log.info("published %s frame_id=%d", DEMO_FRAME.name, info.frame_id)
             # The frame may still be in flight: wait for the service to count it rather than
             # query early (a refused query would be in the session's recording as an error).
-            deadline = time.monotonic() + 10.0
-            while client.health()["frames_received"] < 1:
-                if time.monotonic() > deadline:
-                    _log.error("the service never received the demo frame")
-                    return 1
-                time.sleep(0.02)
+            if not wait_for_frames(client, 1):
+                _log.error("the service never received the demo frame")
+                return 1
             reply = client.plan("cam0")
     finally:
         _log.info("service stopped exit_code=%d", svc.stop())

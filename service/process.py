@@ -58,6 +58,18 @@ class ServiceProcess:
             return self.proc.wait()
 
 
+def wait_for_frames(client: GraspClient, count: int, *, timeout_s: float = 10.0) -> bool:
+    """Until the service has received ``count`` camera frames (its health count), without
+    querying: a plan asked before its frame arrived would be refused, and recorded so. False
+    if that takes longer than ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while client.health()["frames_received"] < count:
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
 def start_service(
     *args: str,
     service_id: str = "svc-test",

@@ -158,13 +158,18 @@ class RerunWriter:
             _log.info("rotating rerun recording to %s", nxt)
             self._open(nxt)
 
-    def write(self, bundle: PlanBundle) -> None:
-        """Log one plan."""
+    def _at_plan_time(self, bundle: PlanBundle) -> None:
+        """Log what follows at the bundle's frame, query and capture time (and no level)."""
         rec, ctx = self._rec, bundle.context
         rec.reset_time()
         rec.set_time("frame", sequence=ctx.frame_id)
         rec.set_time("query", sequence=ctx.sequence)
         rec.set_time("stamp", timestamp=ctx.stamp_ns * 1e-9)
+
+    def write(self, bundle: PlanBundle) -> None:
+        """Log one plan."""
+        rec, ctx = self._rec, bundle.context
+        self._at_plan_time(bundle)
         if bundle.log_line is not None:
             level, name, message = bundle.log_line
             rec.log("log", rr.TextLog(f"{name}: {message}", level=level))
@@ -239,10 +244,7 @@ class RerunWriter:
     def _log_choice(self, bundle: PlanBundle) -> None:
         """The chosen grasp of each part, with both finger rectangles."""
         rec = self._rec
-        rec.reset_time()
-        rec.set_time("frame", sequence=bundle.context.frame_id)
-        rec.set_time("query", sequence=bundle.context.sequence)
-        rec.set_time("stamp", timestamp=bundle.context.stamp_ns * 1e-9)
+        self._at_plan_time(bundle)  # off the level timeline the levels were logged on
         # Every part's grasp in one entity, replaced by each plan: one call, and no grasp of a
         # part the previous plan had lingers.
         strips: list[NDArray[np.float64]] = []

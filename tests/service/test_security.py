@@ -687,7 +687,7 @@ allow = ["publish_frames", "plan", "health"]
         credentials=_creds("ctl0"),
         log_path=tmp_path / "svc.log",
     )
-    recordings = Path(__file__).resolve().parents[2] / "recordings"
+    recordings = ROOT / "recordings"
     session = tmp_path / "shapes.mcap"
     shutil.copy(recordings / "shapes.mcap", session)
     base = [
