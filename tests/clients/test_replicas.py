@@ -3,14 +3,21 @@ turn), and a replica killed under load loses no request."""
 
 from __future__ import annotations
 
+import asyncio
 import collections
 import signal
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
-from quadgrasp_client import GraspClient, QuadgraspError
+import pytest
+import zenoh
+from quadgrasp_client import AsyncGraspClient, GraspClient, GraspTimeout, QuadgraspError
+from quadgrasp_client.protocol import Keys
+from quadgrasp_client.session import open_session
 
 from planner_core.scenes import demo_scene, make_part, render_scene
 from service.process import start_router, start_service
@@ -68,6 +75,133 @@ def test_two_replicas_share_the_load_and_survive_a_kill(tmp_path: Path) -> None:
     assert sum(served.values()) == 8 * 25
     assert served["svc-a"] >= 10  # both served before the kill
     assert served["svc-b"] >= 10
+
+
+class _SilentReplica:
+    """A replica as a client sees one whose session is going: its token and plan queryable
+    are there, and it holds every query without answering (no reply, no end of query) until
+    ``leave()`` withdraws the token. That is what a router that loses the end of a query
+    routed to a service being killed looks like."""
+
+    def __init__(self, endpoint: str, service_id: str) -> None:
+        keys = Keys("cell0")
+        self.session = open_session(mode="client", connect=[endpoint])
+        self.held: list[zenoh.Query] = []  # kept: a Query dropped would end the query
+        self._queryable = self.session.declare_queryable(keys.plan(service_id), self.held.append)
+        self._token = self.session.liveliness().declare_token(keys.service(service_id))
+
+    def wait_for_query(self, timeout_s: float = 10.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not self.held:
+            assert time.monotonic() < deadline, "no query reached the silent replica"
+            time.sleep(0.01)
+
+    def leave(self) -> None:
+        self._token.undeclare()
+
+    def close(self) -> None:
+        self.held.clear()
+        self.session.close()
+
+
+@contextmanager
+def _silent_and_real(tmp_path: Path) -> Iterator[tuple[str, _SilentReplica]]:
+    """A router, a real service svc-b and a silent replica svc-a behind it."""
+    router = start_router()
+    b = start_service(service_id="svc-b", router=router.endpoint, log_path=tmp_path / "b.log")
+    silent = _SilentReplica(router.endpoint, "svc-a")
+    try:
+        yield router.endpoint, silent
+    finally:
+        silent.close()
+        code = b.stop()
+        router.stop()
+    assert code == 0, b.log()
+
+
+def test_a_query_held_by_a_replica_that_goes_is_asked_again_at_once(tmp_path: Path) -> None:
+    """Two queries in turn (one per replica); the one held by svc-a is asked again of svc-b
+    as soon as svc-a's token goes, long before its 60 s timeout."""
+    img = np.ascontiguousarray(demo_scene("ellipse").image)
+    with _silent_and_real(tmp_path) as (endpoint, silent):
+        with GraspClient(connect=[endpoint], timeout_s=60) as client:
+            _wait_for(client, {"svc-a", "svc-b"})
+            replies: list[str] = []
+            failures: list[BaseException] = []
+
+            def ask() -> None:
+                try:
+                    for _ in range(2):
+                        replies.append(client.plan("c", image=img).service_id)
+                except BaseException as exc:
+                    failures.append(exc)
+
+            thread = threading.Thread(target=ask)
+            thread.start()
+            silent.wait_for_query()
+            silent.leave()
+            thread.join(timeout=30)
+            assert not thread.is_alive(), "the held query waited for its timeout"
+    assert failures == []
+    assert replies == ["svc-b", "svc-b"]
+
+
+def test_async_query_held_by_a_replica_that_goes_is_asked_again(tmp_path: Path) -> None:
+    """The same with the asyncio client."""
+    img = np.ascontiguousarray(demo_scene("ellipse").image)
+
+    async def run(endpoint: str, silent: _SilentReplica) -> list[str]:
+        async with AsyncGraspClient(connect=[endpoint], timeout_s=60) as client:
+            _wait_for(client, {"svc-a", "svc-b"})
+
+            async def two() -> list[str]:
+                return [(await client.plan("c", image=img)).service_id for _ in range(2)]
+
+            task = asyncio.ensure_future(two())
+            while not silent.held:
+                await asyncio.sleep(0.01)
+            silent.leave()
+            return await asyncio.wait_for(task, 30)
+
+    with _silent_and_real(tmp_path) as (endpoint, silent):
+        assert asyncio.run(run(endpoint, silent)) == ["svc-b", "svc-b"]
+
+
+def test_the_last_replica_going_ends_a_held_query_with_a_typed_timeout(tmp_path: Path) -> None:
+    """No replica left to ask: GraspTimeout at once, saying the instance went away."""
+    router = start_router()
+    silent = _SilentReplica(router.endpoint, "svc-a")
+    failures: list[BaseException] = []
+    try:
+        with GraspClient(connect=[router.endpoint], timeout_s=60) as client:
+            _wait_for(client, {"svc-a"})
+
+            def ask() -> None:
+                try:
+                    client.plan("cam0")
+                except BaseException as exc:
+                    failures.append(exc)
+
+            thread = threading.Thread(target=ask)
+            thread.start()
+            silent.wait_for_query()
+            silent.leave()
+            thread.join(timeout=30)
+            assert not thread.is_alive(), "the held query waited for its timeout"
+    finally:
+        silent.close()
+        router.stop()
+    assert len(failures) == 1
+    with pytest.raises(GraspTimeout, match="went away before answering"):
+        raise failures[0]
+
+
+def _wait_for(client: GraspClient | AsyncGraspClient, services: set[str]) -> None:
+    """Until the client sees exactly these services alive."""
+    deadline = time.monotonic() + 10
+    while set(client.services()) != services:
+        assert time.monotonic() < deadline, f"saw only {client.services()}"
+        time.sleep(0.02)
 
 
 def _heavy_scene() -> np.ndarray:

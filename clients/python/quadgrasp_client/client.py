@@ -12,7 +12,7 @@ import json
 import threading
 import time
 import uuid
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Self
@@ -85,6 +85,8 @@ class _ClientCore:
         self._live: list[str] = []
         self._next = 0
         self._outstanding: dict[str, int] = {}  # this client's queries in flight, by service
+        # What to call when a service's token goes, per service: its queries in flight.
+        self._watchers: dict[str, list[Callable[[], None]]] = {}
         self._tokens = self._session.liveliness().declare_subscriber(
             self.keys.services, self._on_token, history=True
         )
@@ -95,13 +97,39 @@ class _ClientCore:
             sid = self.keys.service_of(str(sample.key_expr))
         except ProtocolError:
             return
+        gone: list[Callable[[], None]] = []
         with self._changed:
             if sample.kind == zenoh.SampleKind.PUT and sid not in self._live:
                 self._live.append(sid)
                 self._live.sort()
-            elif sample.kind == zenoh.SampleKind.DELETE and sid in self._live:
-                self._live.remove(sid)
+            elif sample.kind == zenoh.SampleKind.DELETE:
+                if sid in self._live:
+                    self._live.remove(sid)
+                gone = self._watchers.pop(sid, [])
             self._changed.notify_all()
+        for on_gone in gone:
+            on_gone()
+
+    def _watch(self, sid: str, on_gone: Callable[[], None], *, picked: bool) -> None:
+        """Call ``on_gone`` (once, on a Zenoh thread) if ``sid``'s token goes before
+        :meth:`_unwatch`; at once if ``sid`` was ``picked`` from the live ones and has gone
+        since. A query to a service that died may otherwise never end before its timeout (a
+        router can lose the end of a query routed to a session that is going)."""
+        with self._lock:
+            gone = picked and sid not in self._live
+            if not gone:
+                self._watchers.setdefault(sid, []).append(on_gone)
+        if gone:
+            on_gone()
+
+    def _unwatch(self, sid: str, on_gone: Callable[[], None]) -> None:
+        """Stop watching ``sid`` for ``on_gone`` (no-op if it already fired)."""
+        with self._lock:
+            watchers = self._watchers.get(sid)
+            if watchers is not None and on_gone in watchers:
+                watchers.remove(on_gone)
+                if not watchers:
+                    del self._watchers[sid]
 
     def services(self) -> list[str]:
         """The service ids currently alive for the cell, sorted."""
@@ -237,6 +265,8 @@ class _Attempts:
         self._deadline = time.monotonic() + timeout_s
         self._tried: set[str] = set()
         self._asking: str | None = None
+        self._on_gone: Callable[[], None] | None = None
+        self.gone = False  # the replica of the current attempt went away before answering
 
     def __enter__(self) -> Self:
         return self
@@ -247,12 +277,37 @@ class _Attempts:
     def _done(self) -> None:
         """The current attempt is over."""
         if self._asking is not None:
+            if self._on_gone is not None:
+                self._core._unwatch(self._asking, self._on_gone)
+                self._on_gone = None
             self._core._release(self._asking)
             self._asking = None
+
+    def watch(self, on_gone: Callable[[], None]) -> None:
+        """Call ``on_gone`` if the current attempt's replica goes away before the attempt ends
+        (its query will not be answered: end the wait, so that another replica is asked)."""
+        assert self._asking is not None
+        assert self._on_gone is None
+
+        def fire() -> None:
+            self.gone = True
+            on_gone()
+
+        self._on_gone = fire
+        self._core._watch(self._asking, fire, picked=self._service_id is None)
+
+    def no_reply(self, what: str, timeout_s: float) -> GraspTimeout:
+        """The current attempt's GraspTimeout: its time ran out, or its replica went away."""
+        if self.gone:
+            return GraspTimeout(
+                what, timeout_s, reason="the service instance went away before answering"
+            )
+        return GraspTimeout(what, timeout_s)
 
     def next(self) -> tuple[str, float]:
         """The replica to ask and the time left (GraspTimeout when none is left)."""
         self._done()
+        self.gone = False
         left = self._deadline - time.monotonic()
         if left <= 0:
             tried = ", ".join(sorted(self._tried))
@@ -383,12 +438,19 @@ class GraspClient(_ClientCore):
             while True:
                 sid, left = attempts.next()
                 what = f"plan query to {sid}"
+                # Cancelled (the iteration ends) if the replica goes away meanwhile.
+                cancel = zenoh.CancellationToken()
+                attempts.watch(cancel.cancel)
                 try:
                     for reply in self._session.get(
-                        self.keys.plan(sid), payload=req.to_json(), attachment=data, timeout=left
+                        self.keys.plan(sid),
+                        payload=req.to_json(),
+                        attachment=data,
+                        timeout=left,
+                        cancellation_token=cancel,
                     ):
                         return self._result(reply, req, what, left)
-                    raise GraspTimeout(what, left)
+                    raise attempts.no_reply(what, left)
                 except (GraspTimeout, Busy) as exc:
                     attempts.failed(sid, exc)
 
@@ -453,16 +515,23 @@ class AsyncGraspClient(_ClientCore):
         *,
         payload: bytes | None = None,
         attachment: bytes | None = None,
+        attempts: _Attempts | None = None,
     ) -> zenoh.Reply:
-        """The first reply of a query, awaited on the loop."""
+        """The first reply of a query, awaited on the loop; with ``attempts``, the wait also
+        ends when the attempt's replica goes away."""
         loop = asyncio.get_running_loop()
         done: asyncio.Future[zenoh.Reply] = loop.create_future()
+
+        def no_reply() -> GraspTimeout:
+            if attempts is None:
+                return GraspTimeout(what, timeout_s)
+            return attempts.no_reply(what, timeout_s)
 
         def settle(reply: zenoh.Reply | None) -> None:
             if done.done():
                 return
             if reply is None:
-                done.set_exception(GraspTimeout(what, timeout_s))
+                done.set_exception(no_reply())
             else:
                 done.set_result(reply)
 
@@ -473,6 +542,8 @@ class AsyncGraspClient(_ClientCore):
             # Called when the query is finished: after the replies, or at the timeout.
             loop.call_soon_threadsafe(settle, None)
 
+        if attempts is not None:
+            attempts.watch(on_end)
         self._session.get(
             key,
             zenoh.handlers.Callback(on_reply, on_end),
@@ -480,8 +551,11 @@ class AsyncGraspClient(_ClientCore):
             attachment=attachment,
             timeout=timeout_s,
         )
-        # The extra second only guards against a lost end-of-query notification.
-        return await asyncio.wait_for(done, timeout_s + 1.0)
+        try:
+            # The extra second only guards against a lost end-of-query notification.
+            return await asyncio.wait_for(done, timeout_s + 1.0)
+        except TimeoutError:
+            raise no_reply() from None
 
     async def plan(
         self,
@@ -515,7 +589,12 @@ class AsyncGraspClient(_ClientCore):
                 what = f"plan query to {sid}"
                 try:
                     reply = await self._get(
-                        self.keys.plan(sid), what, left, payload=req.to_json(), attachment=data
+                        self.keys.plan(sid),
+                        what,
+                        left,
+                        payload=req.to_json(),
+                        attachment=data,
+                        attempts=attempts,
                     )
                     return self._result(reply, req, what, left)
                 except (GraspTimeout, Busy) as exc:

@@ -20,12 +20,14 @@ class ProtocolError(QuadgraspError, ValueError):
 
 
 class GraspTimeout(QuadgraspError, TimeoutError):
-    """No reply arrived within the timeout."""
+    """No reply arrived within the timeout (or, with ``reason``, none will: the service
+    instance asked went away before answering)."""
 
-    def __init__(self, what: str, timeout_s: float) -> None:
+    def __init__(self, what: str, timeout_s: float, *, reason: str | None = None) -> None:
         self.what = what
         self.timeout_s = timeout_s
-        super().__init__(f"{what}: no reply within {timeout_s:g} s")
+        self.reason = reason
+        super().__init__(f"{what}: {reason or f'no reply within {timeout_s:g} s'}")
 
 
 class ServiceUnavailable(QuadgraspError):
