@@ -7,6 +7,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -60,6 +61,10 @@ _LEVELS_PER_BATCH = 2
 _MIN_THICKNESS_PX = 1.0
 # 16 unit directions over a half turn, for the part's extent (see _reach_px).
 _DIRECTIONS = np.array([np.cos(np.arange(16) * math.pi / 16), np.sin(np.arange(16) * math.pi / 16)])
+# Reasons as uint8 scalars: numpy converts an IntEnum member slowly (~10 us per array call).
+_ACCEPTED, _WIDTH, _COST, _COLLISION = (
+    np.uint8(r) for r in (Reason.ACCEPTED, Reason.WIDTH, Reason.COST, Reason.COLLISION)
+)
 # The defaults, validated once (both are frozen).
 _DEFAULT_GRIPPER = Gripper()
 _DEFAULT_CONFIG = PlannerConfig()
@@ -180,11 +185,11 @@ def _score(
     total = cost(curvature, parallelism, com, config)
     width = t1 + t2
 
-    reason = np.full(k, Reason.ACCEPTED, np.uint8)
+    reason = np.full(k, _ACCEPTED, np.uint8)
     wide = width > gripper.max_opening_px
-    reason[wide] = Reason.WIDTH
-    reason[~wide & (total > config.accept_cost)] = Reason.COST
-    check = (reason == Reason.ACCEPTED).nonzero()[0]
+    reason[wide] = _WIDTH
+    reason[~wide & (total > config.accept_cost)] = _COST
+    check = (reason == _ACCEPTED).nonzero()[0]
     if check.size:
         # Both fingers of every candidate in one batch: finger 1 outward from p1, 2 from p2.
         m = check.size
@@ -197,7 +202,7 @@ def _score(
             gripper=gripper,
         )
         tol = config.collision_tolerance_px
-        reason[check[(hits[:m] > tol) | (hits[m:] > tol)]] = Reason.COLLISION
+        reason[check[(hits[:m] > tol) | (hits[m:] > tol)]] = _COLLISION
     return _Scored(idx.size, idx, f, p1, p2, u, width, curvature, parallelism, com, total, reason)
 
 
@@ -242,9 +247,11 @@ def _reach_px(region: PartRegion) -> float:
 
     The largest extent of the outline's points over 16 directions, divided by cos(pi/32)
     (every direction is within pi/32 of one of them); never more than the bbox's diagonal.
+    The extremes along a direction are vertices of the convex hull, so only those are
+    projected (a few dozen points instead of the outline's hundreds).
     """
     _, _, w, h = region.bbox
-    points = region.contour.reshape(-1, 2).astype(np.float64)
+    points = cv2.convexHull(region.contour).reshape(-1, 2).astype(np.float64)
     along = points @ _DIRECTIONS
     reach = float((along.max(axis=0) - along.min(axis=0)).max()) / math.cos(math.pi / 32)
     return min(reach, math.hypot(w, h))
@@ -358,7 +365,7 @@ def _plan_part(
         for j, level in enumerate(range(first, last + 1)):
             n = int(counts[j])
             lo, hi = spans[j], spans[j + 1]
-            accepted = lo + (scored.reason_f[lo:hi] == Reason.ACCEPTED).nonzero()[0]
+            accepted = lo + (scored.reason_f[lo:hi] == _ACCEPTED).nonzero()[0]
             if top_k == 1:
                 if accepted.size:
                     # argmin takes the first of equal costs: sampling order is deterministic.
