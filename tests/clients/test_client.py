@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import asyncio
 import json
+import re
+import socket
 import subprocess
 import sys
 import time
@@ -42,6 +44,24 @@ def test_no_service_is_a_typed_error_within_the_timeout() -> None:
             assert time.monotonic() - t0 < 3
     finally:
         peer.close()
+
+
+def test_a_session_that_cannot_open_says_whether_anything_listens() -> None:
+    """Nothing on the port: said so. A port that accepts TCP but never completes Zenoh's
+    handshake (what a refused login or certificate looks like from here): said so too."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with pytest.raises(
+        QuadgraspError, match=f"nothing accepts TCP connections at {re.escape(endpoint)}"
+    ):
+        open_session(connect=[endpoint], connect_timeout_s=0.5)
+    with socket.create_server(("127.0.0.1", 0)) as mute:  # accepts, never speaks Zenoh
+        mute_endpoint = f"tcp/127.0.0.1:{mute.getsockname()[1]}"
+        with pytest.raises(QuadgraspError) as info:
+            open_session(connect=[mute_endpoint], connect_timeout_s=0.5)
+    message = str(info.value)
+    assert f"{mute_endpoint} accepted a TCP connection" in message
+    assert "refused in Zenoh's handshake" in message
+    assert "nothing accepts" not in message
 
 
 def test_a_service_that_never_answers_times_out() -> None:

@@ -123,25 +123,27 @@ def test_a_query_held_by_a_replica_that_goes_is_asked_again_at_once(tmp_path: Pa
     """Two queries in turn (one per replica); the one held by svc-a is asked again of svc-b
     as soon as svc-a's token goes, long before its 60 s timeout."""
     img = np.ascontiguousarray(demo_scene("ellipse").image)
-    with _silent_and_real(tmp_path) as (endpoint, silent):
-        with GraspClient(connect=[endpoint], timeout_s=60) as client:
-            _wait_for(client, {"svc-a", "svc-b"})
-            replies: list[str] = []
-            failures: list[BaseException] = []
+    with (
+        _silent_and_real(tmp_path) as (endpoint, silent),
+        GraspClient(connect=[endpoint], timeout_s=60) as client,
+    ):
+        _wait_for(client, {"svc-a", "svc-b"})
+        replies: list[str] = []
+        failures: list[BaseException] = []
 
-            def ask() -> None:
-                try:
-                    for _ in range(2):
-                        replies.append(client.plan("c", image=img).service_id)
-                except BaseException as exc:
-                    failures.append(exc)
+        def ask() -> None:
+            try:
+                for _ in range(2):
+                    replies.append(client.plan("c", image=img).service_id)
+            except BaseException as exc:
+                failures.append(exc)
 
-            thread = threading.Thread(target=ask)
-            thread.start()
-            silent.wait_for_query()
-            silent.leave()
-            thread.join(timeout=30)
-            assert not thread.is_alive(), "the held query waited for its timeout"
+        thread = threading.Thread(target=ask)
+        thread.start()
+        silent.wait_for_query()
+        silent.leave()
+        thread.join(timeout=30)
+        assert not thread.is_alive(), "the held query waited for its timeout"
     assert failures == []
     assert replies == ["svc-b", "svc-b"]
 

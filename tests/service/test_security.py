@@ -269,6 +269,8 @@ def test_wrong_or_missing_credentials_are_refused(
         open_session(connect=[ep], connect_timeout_s=REFUSED_TIMEOUT_S, **kwargs)
     assert not isinstance(info.value, SessionConfigError)
     assert time.monotonic() - start >= REFUSED_TIMEOUT_S * 0.9
+    # Told apart from an endpoint nobody listens on.
+    assert "refused in Zenoh's handshake" in str(info.value)
     # The clients above were refused, not the service down: the right one still gets in.
     with GraspClient(
         connect=[secure_service.endpoint], tls=pki.tls(), credentials=_creds("ctl0")

@@ -8,6 +8,7 @@ authentication (:class:`Credentials`); see ``docs/security.md``.
 from __future__ import annotations
 
 import json
+import socket
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -223,8 +224,10 @@ def open_session(
 ) -> zenoh.Session:
     """Open a session (see :func:`zenoh_config`); a Zenoh failure becomes QuadgraspError.
 
-    A service or router that refuses the TLS handshake or the credentials looks, from here,
-    like one that cannot be reached: opening fails after ``connect_timeout_s``.
+    A service or router that refuses the TLS handshake or the credentials looks, to Zenoh,
+    like one that cannot be reached: opening fails after ``connect_timeout_s``. The error then
+    tells the two apart by a plain TCP connection to each ``tcp/`` and ``tls/`` endpoint: one
+    that accepts it refused the session in Zenoh's handshake.
     """
     config = zenoh_config(
         mode=mode,
@@ -238,7 +241,38 @@ def open_session(
         return zenoh.open(config)
     except zenoh.ZError as exc:
         who = "" if credentials is None else f", user {credentials.user!r}"
+        hint = _reachability(connect)
         raise QuadgraspError(
             f"cannot open a zenoh session ({mode}, connect={list(connect)}, "
             f"listen={list(listen)}{', tls' if tls is not None else ''}{who}): {exc}"
+            + (f"; {hint}" if hint else "")
         ) from exc
+
+
+def _reachability(endpoints: Sequence[str], timeout_s: float = 1.0) -> str:
+    """Which ``tcp/`` and ``tls/`` endpoints accept a plain TCP connection (so refused the
+    Zenoh session in its handshake) and which do not (nothing listens, or no route); "" when
+    none can be probed."""
+    answering: list[str] = []
+    silent: list[str] = []
+    for endpoint in endpoints:
+        protocol, _, address = endpoint.partition("/")
+        # An endpoint may carry ?metadata and #configuration after the address.
+        host, sep, port = address.split("?", 1)[0].split("#", 1)[0].rpartition(":")
+        if protocol not in ("tcp", "tls") or not sep or not port.isdigit():
+            continue
+        try:
+            with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s):
+                answering.append(endpoint)
+        except (OSError, ValueError):
+            silent.append(endpoint)
+    found = []
+    if answering:
+        found.append(
+            f"{', '.join(answering)} accepted a TCP connection, so the session was refused in "
+            "Zenoh's handshake: check the user and password, the certificates (the CA, and a "
+            "client certificate where mutual TLS is on) and tls/ against tcp/"
+        )
+    if silent:
+        found.append(f"nothing accepts TCP connections at {', '.join(silent)}")
+    return "; ".join(found)
