@@ -17,15 +17,18 @@ latest frame, and checks every reply:
 - ``busy``: ``Busy`` replies, retried by the client after a short back-off (counted apart,
   not lost); ``error``: other error replies, by code.
 
-Two phases in one run: a shorter single-worker phase (``--workers 1 --processes 0``), then
-the full configuration (planner processes). Each phase warms up first, then reads the
-service's RSS (``VmRSS``; alone and with its child processes) before and after the timed
-part. Targets (full phase): 0 lost, 0 mismatched, RSS growth under 10 %, and throughput at
-least 1.6x the single-worker phase. Prints PASS/FAIL per target and writes
-``bench/results/soak.json``.
+Two phases a round: a shorter single-worker phase (``--workers 1 --processes 0``) and the
+full configuration (planner processes), each with a service of its own. Each phase warms up
+first, then reads the service's RSS (``VmRSS``; alone and with its child processes) before
+and after the timed part. ``--rounds`` (3) pairs of phases, the order alternating (single
+first in odd rounds): this machine's speed drifts by up to ~20 % over minutes, so one pair
+can read well above or below the rest, and the speed-up is the median of the rounds' own
+ratios. Targets: 0 lost and 0 mismatched in every phase, RSS growth under 10 % in every full
+phase, and the median full throughput at least 1.6x the single-worker phase's. Prints
+PASS/FAIL per target and writes ``bench/results/soak.json``.
 
     .venv/bin/python bench/soak.py [--clients 16] [--requests 1000] [--single-requests 250]
-        [--quick] [--out bench/results/soak.json]
+        [--rounds 3] [--quick] [--out bench/results/soak.json]
 """
 
 from __future__ import annotations
@@ -398,31 +401,47 @@ def local_plan_ms(repeats: int = 15) -> dict[str, float]:
     return out
 
 
-def targets(single: dict[str, Any], full: dict[str, Any]) -> dict[str, dict[str, Any]]:
+def targets(rounds: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     """Each target: its description with the figures, and whether it is met."""
-    speedup = full["plans_per_s"] / single["plans_per_s"]
-    growth = full["rss_growth"]
+    phases = [r[name] for r in rounds for name in ("single", "full")]
+    lost = [p["lost"] for p in phases]
+    mismatched = [p["mismatched"] for p in phases]
+    growth = {s: max(r["full"]["rss_growth"][s] for r in rounds) for s in ("service", "total")}
+    speedups = [r["speedup"] for r in rounds]
+    speedup = statistics.median(speedups)
     return {
         "no_lost": {
-            "description": f"0 lost replies (single {single['lost']}, full {full['lost']})",
-            "met": single["lost"] == 0 and full["lost"] == 0,
+            "description": f"0 lost replies (single, full by round: {lost})",
+            "met": not any(lost),
         },
         "no_mismatched": {
-            "description": f"0 mismatched replies (single {single['mismatched']}, "
-            f"full {full['mismatched']})",
-            "met": single["mismatched"] == 0 and full["mismatched"] == 0,
+            "description": f"0 mismatched replies (single, full by round: {mismatched})",
+            "met": not any(mismatched),
         },
         "rss_growth": {
-            "description": f"service RSS growth < {TARGET_RSS_GROWTH:.0%} over the full soak "
-            f"(service alone {growth['service']:+.1%}, with planner processes "
+            "description": f"service RSS growth < {TARGET_RSS_GROWTH:.0%} over each full soak "
+            f"(at most: service alone {growth['service']:+.1%}, with planner processes "
             f"{growth['total']:+.1%})",
             "met": growth["service"] < TARGET_RSS_GROWTH and growth["total"] < TARGET_RSS_GROWTH,
         },
         "speedup": {
-            "description": f"full throughput >= {TARGET_SPEEDUP}x single-worker "
-            f"({full['plans_per_s']:.1f} / {single['plans_per_s']:.1f} = {speedup:.2f}x)",
+            "description": f"full throughput >= {TARGET_SPEEDUP}x single-worker, median of "
+            f"{len(rounds)} rounds ({speedup:.2f}x; rounds "
+            + ", ".join(f"{x:.2f}" for x in speedups)
+            + ")",
             "met": speedup >= TARGET_SPEEDUP,
         },
+    }
+
+
+def paired(single: dict[str, Any], full: dict[str, Any]) -> dict[str, Any]:
+    """One round: its two phases, their throughput ratio, and the ratio's ceiling (the cores
+    over the cores the single phase keeps busy: its clients and camera share the cores)."""
+    return {
+        "single": single,
+        "full": full,
+        "speedup": full["plans_per_s"] / single["plans_per_s"],
+        "speedup_ceiling": (os.cpu_count() or 1) / single["cores_used"],
     }
 
 
@@ -479,24 +498,49 @@ def main() -> int:
         "--quick", action="store_true", help="a short run: 4 clients, 100 / 50 queries, warm-up 25"
     )
     p.add_argument("--full-args", default=" ".join(FULL_ARGS), help="service options, full phase")
+    p.add_argument("--rounds", type=int, default=3, help="pairs of phases (order alternating)")
     p.add_argument("--out", type=Path, default=Path("bench/results/soak.json"))
     p.add_argument("--keep-logs", type=Path, help="copy the services' logs into this folder")
     args = p.parse_args()
     if args.quick:
         args.clients, args.requests, args.single_requests, args.warmup = 4, 100, 50, 25
-    if min(args.clients, args.requests, args.single_requests) < 1 or args.warmup < 0:
-        p.error("--clients, --requests and --single-requests must be >= 1, --warmup >= 0")
+        args.rounds = 1
+    if min(args.clients, args.requests, args.single_requests, args.rounds) < 1 or args.warmup < 0:
+        p.error("--clients, --requests, --single-requests and --rounds must be >= 1, --warmup >= 0")
     t_start = time.perf_counter()
+    rounds = []
     with tempfile.TemporaryDirectory(prefix="quadgrasp-soak-") as d:
         tmp = Path(d)
-        single = phase("single", SINGLE_ARGS, args.clients, args.single_requests, args.warmup, tmp)
-        full = phase("full", args.full_args.split(), args.clients, args.requests, args.warmup, tmp)
+        for k in range(args.rounds):
+            run: dict[str, dict[str, Any]] = {}
+            for name in ("single", "full") if k % 2 == 0 else ("full", "single"):
+                run[name] = (
+                    phase(
+                        f"single-{k + 1}",
+                        SINGLE_ARGS,
+                        args.clients,
+                        args.single_requests,
+                        args.warmup,
+                        tmp,
+                    )
+                    if name == "single"
+                    else phase(
+                        f"full-{k + 1}",
+                        args.full_args.split(),
+                        args.clients,
+                        args.requests,
+                        args.warmup,
+                        tmp,
+                    )
+                )
+            rounds.append(paired(run["single"], run["full"]))
         if args.keep_logs is not None:
             args.keep_logs.mkdir(parents=True, exist_ok=True)
             for log in tmp.glob("*.log"):
                 shutil.copy(log, args.keep_logs / log.name)
-    tg = targets(single, full)
+    tg = targets(rounds)
     local_ms = local_plan_ms()
+    speedups = [r["speedup"] for r in rounds]
     res = {
         "machine": machine(),
         "parameters": {
@@ -504,6 +548,7 @@ def main() -> int:
             "requests_per_client": args.requests,
             "single_requests_per_client": args.single_requests,
             "warmup_per_client": args.warmup,
+            "rounds": args.rounds,
             "quick": args.quick,
             "camera_fps": FPS,
             "image_hw": [480, 640],
@@ -517,27 +562,31 @@ def main() -> int:
         # much of a query is planning (the faster the planner, the less parallel planning
         # can gain over one planning thread).
         "local_plan_ms_median": local_ms,
-        "phases": {"single": single, "full": full},
-        "speedup": full["plans_per_s"] / single["plans_per_s"],
-        # The speed-up the full phase could reach if it spent no more CPU a plan than the
-        # single phase: the machine's cores over the cores the single phase keeps busy
-        # (its clients and camera run on the same cores).
-        "speedup_ceiling": (os.cpu_count() or 1) / single["cores_used"],
+        "rounds": rounds,
+        "speedup": statistics.median(speedups),
+        "speedup_rounds": speedups,
+        "speedup_ceiling": statistics.median(r["speedup_ceiling"] for r in rounds),
         "targets": tg,
         "targets_met": all(t["met"] for t in tg.values()),
         "run_time_s": time.perf_counter() - t_start,
     }
     print(
         f"\nquadgrasp soak: 640x480 mono8 camera at {FPS:g} Hz, {res['machine']['cpus']} CPUs, "
-        f"zenoh {res['machine']['eclipse_zenoh']}\n"
+        f"zenoh {res['machine']['eclipse_zenoh']}"
     )
-    print_phase(single)
-    print_phase(full)
+    for k, r in enumerate(rounds):
+        print(f"\nround {k + 1}:")
+        print_phase(r["single"])
+        print_phase(r["full"])
+        print(
+            f"        speed-up {r['speedup']:.2f}x; at most {r['speedup_ceiling']:.2f}x with no "
+            f"more CPU a plan than the single phase ({os.cpu_count()} cores / "
+            f"{r['single']['cores_used']:.2f} busy in it)"
+        )
     print(
-        f"\nspeedup full / single: {res['speedup']:.2f}x (a plan of the scene mix takes "
-        f"{local_ms['mean']:.2f} ms here on one thread); at most "
-        f"{res['speedup_ceiling']:.2f}x with no more CPU a plan than the single phase "
-        f"({os.cpu_count()} cores / {single['cores_used']:.2f} busy in the single phase)"
+        f"\nspeed-up full / single, median of {len(rounds)} rounds: {res['speedup']:.2f}x "
+        f"(rounds {', '.join(f'{x:.2f}' for x in speedups)}; a plan of the scene mix takes "
+        f"{local_ms['mean']:.2f} ms here on one thread); ceiling {res['speedup_ceiling']:.2f}x"
     )
     for k, v in tg.items():
         print(f"{'PASS' if v['met'] else 'FAIL'} {k}: {v['description']}")
