@@ -554,6 +554,8 @@ class AsyncGraspClient(_ClientCore):
         try:
             # The extra second only guards against a lost end-of-query notification.
             return await asyncio.wait_for(done, timeout_s + 1.0)
+        except GraspTimeout:
+            raise  # the query's own (a TimeoutError too)
         except TimeoutError:
             raise no_reply() from None
 
