@@ -51,7 +51,7 @@ from typing import Any
 import zenoh
 from quadgrasp_client.errors import ProtocolError, QuadgraspError
 from quadgrasp_client.protocol import Keys, check_name, check_prefix
-from quadgrasp_client.session import Mode, zenoh_config
+from quadgrasp_client.session import Mode, reachability, zenoh_config
 
 from service.calibration import TableMapping
 from service.errors import ConfigError
@@ -146,9 +146,11 @@ class ZenohSettings:
         try:
             return zenoh.open(self.zenoh_config(keys))
         except zenoh.ZError as exc:
+            hint = reachability(self.connect)
             raise QuadgraspError(
                 f"cannot open the service's zenoh session ({self.mode}, "
                 f"listen={list(self.listen)}, connect={list(self.connect)}): {exc}"
+                + (f"; {hint}" if hint else "")
             ) from exc
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -25,6 +26,7 @@ from quadgrasp_client import (
     GraspClient,
     PartNotFound,
     PlannerFailed,
+    QuadgraspError,
     TooLarge,
     UnknownCamera,
 )
@@ -34,6 +36,7 @@ from quadgrasp_client.session import open_session
 from planner_core import plan_grasp
 from planner_core.result import strip_timing
 from planner_core.scenes import demo_scene, make_part, render_scene
+from service.config import ZenohSettings
 from tests.conftest import ServiceProcess, start_service_in
 
 
@@ -367,6 +370,18 @@ def test_sigterm_stops_cleanly_and_withdraws_the_token(tmp_path: Path) -> None:
         assert client.services() == []
     assert "signal=SIGTERM stopping" in svc.log()
     assert "stopped service_id=svc-term" in svc.log()
+
+
+def test_a_service_session_refused_by_its_router_says_the_router_answers() -> None:
+    """A service in client mode whose router accepts TCP but never completes Zenoh's
+    handshake (a refused login or certificate looks like that): the error says the router
+    answered, so it is not down."""
+    with socket.create_server(("127.0.0.1", 0)) as mute:
+        endpoint = f"tcp/127.0.0.1:{mute.getsockname()[1]}"
+        settings = ZenohSettings(mode="client", listen=(), connect=(endpoint,))
+        with pytest.raises(QuadgraspError, match="cannot open the service's zenoh session") as info:
+            settings.open_session(Keys("cell0"))
+    assert f"{endpoint} accepted a TCP connection" in str(info.value)
 
 
 def test_check_config(tmp_path: Path) -> None:

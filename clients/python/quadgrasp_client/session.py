@@ -241,7 +241,7 @@ def open_session(
         return zenoh.open(config)
     except zenoh.ZError as exc:
         who = "" if credentials is None else f", user {credentials.user!r}"
-        hint = _reachability(connect)
+        hint = reachability(connect)
         raise QuadgraspError(
             f"cannot open a zenoh session ({mode}, connect={list(connect)}, "
             f"listen={list(listen)}{', tls' if tls is not None else ''}{who}): {exc}"
@@ -249,10 +249,11 @@ def open_session(
         ) from exc
 
 
-def _reachability(endpoints: Sequence[str], timeout_s: float = 1.0) -> str:
-    """Which ``tcp/`` and ``tls/`` endpoints accept a plain TCP connection (so refused the
-    Zenoh session in its handshake) and which do not (nothing listens, or no route); "" when
-    none can be probed."""
+def reachability(endpoints: Sequence[str], timeout_s: float = 1.0) -> str:
+    """Why a session connecting to ``endpoints`` may not have opened, for its error message:
+    which ``tcp/`` and ``tls/`` endpoints accept a plain TCP connection (so refused the Zenoh
+    session in its handshake: login or certificates) and which do not (nothing listens, or no
+    route); "" when none can be probed."""
     answering: list[str] = []
     silent: list[str] = []
     for endpoint in endpoints:
