@@ -8,12 +8,11 @@ import collections
 import signal
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
-import pytest
 import zenoh
 from quadgrasp_client import AsyncGraspClient, GraspClient, GraspTimeout, QuadgraspError
 from quadgrasp_client.protocol import Keys
@@ -119,33 +118,40 @@ def _silent_and_real(tmp_path: Path) -> Iterator[tuple[str, _SilentReplica]]:
     assert code == 0, b.log()
 
 
+def _held_then_left(silent: _SilentReplica, ask: Callable[[], object]) -> object:
+    """Run ``ask`` in a thread and, once the silent replica holds its query, withdraw that
+    replica's token: what ``ask`` returned (or raised), which must come long before the
+    client's 60 s timeout."""
+    outcome: list[object] = []
+
+    def run() -> None:
+        try:
+            outcome.append(ask())
+        except BaseException as exc:
+            outcome.append(exc)
+
+    thread = threading.Thread(target=run)
+    thread.start()
+    silent.wait_for_query()
+    silent.leave()
+    thread.join(timeout=30)
+    assert not thread.is_alive(), "the held query waited for its timeout"
+    return outcome[0]
+
+
 def test_a_query_held_by_a_replica_that_goes_is_asked_again_at_once(tmp_path: Path) -> None:
     """Two queries in turn (one per replica); the one held by svc-a is asked again of svc-b
-    as soon as svc-a's token goes, long before its 60 s timeout."""
+    as soon as svc-a's token goes."""
     img = np.ascontiguousarray(demo_scene("ellipse").image)
     with (
         _silent_and_real(tmp_path) as (endpoint, silent),
         GraspClient(connect=[endpoint], timeout_s=60) as client,
     ):
         _wait_for(client, {"svc-a", "svc-b"})
-        replies: list[str] = []
-        failures: list[BaseException] = []
-
-        def ask() -> None:
-            try:
-                for _ in range(2):
-                    replies.append(client.plan("c", image=img).service_id)
-            except BaseException as exc:
-                failures.append(exc)
-
-        thread = threading.Thread(target=ask)
-        thread.start()
-        silent.wait_for_query()
-        silent.leave()
-        thread.join(timeout=30)
-        assert not thread.is_alive(), "the held query waited for its timeout"
-    assert failures == []
-    assert replies == ["svc-b", "svc-b"]
+        served = _held_then_left(
+            silent, lambda: [client.plan("c", image=img).service_id for _ in range(2)]
+        )
+    assert served == ["svc-b", "svc-b"]
 
 
 def test_async_query_held_by_a_replica_that_goes_is_asked_again(tmp_path: Path) -> None:
@@ -173,29 +179,15 @@ def test_the_last_replica_going_ends_a_held_query_with_a_typed_timeout(tmp_path:
     """No replica left to ask: GraspTimeout at once, saying the instance went away."""
     router = start_router()
     silent = _SilentReplica(router.endpoint, "svc-a")
-    failures: list[BaseException] = []
     try:
         with GraspClient(connect=[router.endpoint], timeout_s=60) as client:
             _wait_for(client, {"svc-a"})
-
-            def ask() -> None:
-                try:
-                    client.plan("cam0")
-                except BaseException as exc:
-                    failures.append(exc)
-
-            thread = threading.Thread(target=ask)
-            thread.start()
-            silent.wait_for_query()
-            silent.leave()
-            thread.join(timeout=30)
-            assert not thread.is_alive(), "the held query waited for its timeout"
+            failure = _held_then_left(silent, lambda: client.plan("cam0"))
     finally:
         silent.close()
         router.stop()
-    assert len(failures) == 1
-    with pytest.raises(GraspTimeout, match="went away before answering"):
-        raise failures[0]
+    assert isinstance(failure, GraspTimeout)
+    assert "went away before answering" in str(failure)
 
 
 def _wait_for(client: GraspClient | AsyncGraspClient, services: set[str]) -> None:
