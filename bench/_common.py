@@ -15,7 +15,7 @@ import platform
 import statistics
 import sys
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -71,6 +71,26 @@ def median_ms(fn: Callable[[], object], repeats: int, *, warm_up: bool = True) -
         fn()
         times.append((time.perf_counter() - t0) * 1e3)
     return statistics.median(times)
+
+
+def paired_median_ms(
+    fns: Sequence[Callable[[], object]], repeats: int, *, block: int = 10
+) -> list[float]:
+    """Median wall time of each of ``fns`` over ``repeats`` calls, ms, timed in turns of
+    ``block`` calls each (after one untimed call of each): the machine's speed drifts over
+    seconds, and taking turns exposes every function to the same drift, so their ratio holds
+    from run to run. Within a turn the calls are back to back, as for :func:`median_ms`."""
+    for fn in fns:
+        fn()
+    times: list[list[float]] = [[] for _ in fns]
+    while len(times[0]) < repeats:
+        n = min(block, repeats - len(times[0]))
+        for fn, out in zip(fns, times, strict=True):
+            for _ in range(n):
+                t0 = time.perf_counter()
+                fn()
+                out.append((time.perf_counter() - t0) * 1e3)
+    return [statistics.median(t) for t in times]
 
 
 def machine() -> dict[str, Any]:

@@ -3,7 +3,8 @@
 For a 640x480 scene of each part class: per quadtree level 1..5, the points examined and the
 median time to segment, expand and score every candidate through that level (early stopping
 off); then the median time of a normal plan (early stopping on) and its ratio to
-``cv2.threshold(Otsu) + cv2.findContours`` on the same image, measured in the same run.
+``cv2.threshold(Otsu) + cv2.findContours`` on the same image, measured in the same run (in
+turns of 10 calls each, see ``bench._common.paired_median_ms``).
 
     .venv/bin/python bench/levels.py [--repeats N] [--out bench/results/levels.json]
 """
@@ -26,7 +27,7 @@ import statistics
 import cv2
 import numpy as np
 
-from bench._common import machine, median_ms
+from bench._common import machine, median_ms, paired_median_ms
 from planner_core import PlannerConfig, plan_grasp
 from planner_core.scenes import SHAPE_CLASSES, SHAPE_NAMES, demo_scene
 
@@ -60,8 +61,10 @@ def bench_shape(name: str, repeats: int) -> dict[str, object]:
         ms = median_ms(lambda cfg=cfg: plan_grasp(img, config=cfg), repeats)
         levels.append({"level": level, "points": points, "windows": windows, "median_ms": ms})
     normal = plan_grasp(img)
-    plan_ms = median_ms(lambda: plan_grasp(img), repeats)
-    base_ms = median_ms(lambda: otsu_contours(img), repeats)
+    # In turns, so that the ratio does not carry the machine's drift between the two.
+    plan_ms, base_ms = paired_median_ms(
+        [lambda: plan_grasp(img), lambda: otsu_contours(img)], repeats
+    )
     return {
         "shape": name,
         "class": SHAPE_CLASSES[name],
