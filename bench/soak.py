@@ -43,6 +43,7 @@ if sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
 
 import argparse
 import json
+import multiprocessing as mp
 import os
 import shutil
 import statistics
@@ -401,6 +402,46 @@ def local_plan_ms(repeats: int = 15) -> dict[str, float]:
     return out
 
 
+def _plan_for(plans: int, out: Any) -> None:
+    """In a spawned process: plan the scene mix ``plans`` times (after a warm-up), one
+    OpenCV thread as in the service's planner processes; put the plans per second."""
+    import cv2
+
+    cv2.setNumThreads(1)
+    images = Scene.make().images
+    for image in images:
+        plan_grasp(image)
+    t0 = time.perf_counter()
+    for i in range(plans):
+        plan_grasp(images[i % len(images)])
+    out.put(plans / (time.perf_counter() - t0))
+
+
+def planning_scaling(plans: int = 600, rounds: int = 3) -> dict[str, Any]:
+    """Plans per second of one planning process alone and of two at once (their sum), with
+    nothing else running, in alternating rounds: how far this machine's two cores scale on
+    planning alone, whatever the service does (the median of the rounds' ratios)."""
+    ctx = mp.get_context("spawn")
+    one: list[float] = []
+    two: list[float] = []
+    for _ in range(rounds):
+        for n, into in ((1, one), (2, two)):
+            out = ctx.Queue()
+            procs = [ctx.Process(target=_plan_for, args=(plans, out)) for _ in range(n)]
+            for proc in procs:
+                proc.start()
+            into.append(sum(out.get(timeout=300) for _ in procs))
+            for proc in procs:
+                proc.join()
+    ratios = [b / a for a, b in zip(one, two, strict=True)]
+    return {
+        "one_process_plans_per_s": one,
+        "two_processes_plans_per_s": two,
+        "ratio_rounds": ratios,
+        "ratio": statistics.median(ratios),
+    }
+
+
 def targets(rounds: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     """Each target: its description with the figures, and whether it is met."""
     phases = [r[name] for r in rounds for name in ("single", "full")]
@@ -540,6 +581,7 @@ def main() -> int:
                 shutil.copy(log, args.keep_logs / log.name)
     tg = targets(rounds)
     local_ms = local_plan_ms()
+    scaling = planning_scaling()
     speedups = [r["speedup"] for r in rounds]
     res = {
         "machine": machine(),
@@ -562,6 +604,8 @@ def main() -> int:
         # much of a query is planning (the faster the planner, the less parallel planning
         # can gain over one planning thread).
         "local_plan_ms_median": local_ms,
+        # Two planning processes against one, nothing else running: the cores' own scaling.
+        "planning_scaling": scaling,
         "rounds": rounds,
         "speedup": statistics.median(speedups),
         "speedup_rounds": speedups,
@@ -587,6 +631,12 @@ def main() -> int:
         f"\nspeed-up full / single, median of {len(rounds)} rounds: {res['speedup']:.2f}x "
         f"(rounds {', '.join(f'{x:.2f}' for x in speedups)}; a plan of the scene mix takes "
         f"{local_ms['mean']:.2f} ms here on one thread); ceiling {res['speedup_ceiling']:.2f}x"
+    )
+    print(
+        f"planning alone (no service, no clients): two processes plan {scaling['ratio']:.2f}x "
+        "the plans per second of one (rounds "
+        + ", ".join(f"{x:.2f}" for x in scaling["ratio_rounds"])
+        + "): what planner processes could gain with nothing else on the cores"
     )
     for k, v in tg.items():
         print(f"{'PASS' if v['met'] else 'FAIL'} {k}: {v['description']}")
