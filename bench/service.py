@@ -11,7 +11,10 @@ scene with ``CameraPublisher`` and measures, from a ``GraspClient`` (client mode
    (the 71-byte request JSON; the request JSON plus the PNG as attachment), echoed back;
 4. throughput with 1, 4 and 16 concurrent clients (threads, one ``GraspClient`` each), counting
    replies ok / error / lost (timeout) / mismatched request ids: target none lost, none
-   mismatched.
+   mismatched;
+5. one client asking one query at a time of this service and of a second one with planner
+   processes (``--processes 2``), in turns of 25 queries: what the processes cost in latency
+   when they are idle between queries.
 
 Only loopback addresses and free ports are used; multicast scouting is off everywhere.
 
@@ -361,6 +364,48 @@ def throughput(endpoint: str, clients: int, m: int) -> dict[str, Any]:
     }
 
 
+def pool_latency(
+    endpoint: str, tmp: Path, image: np.ndarray, n: int, warmup: int, *, turn: int = 25
+) -> dict[str, Any]:
+    """Case 5: round trips of one client to this service (planning threads) and to one with
+    planner processes, taking turns of ``turn`` queries, and the two services' plan times."""
+    pool = start_service(
+        "--processes", "2", service_id=f"{SERVICE_ID}-p", cell=CELL, log_path=tmp / "pool.log"
+    )
+    rtt: dict[str, list[float]] = {"threads": [], "processes": []}
+    plan: dict[str, list[float]] = {"threads": [], "processes": []}
+    try:
+        with (
+            GraspClient(CELL, connect=[endpoint], timeout_s=QUERY_TIMEOUT_S) as threads,
+            GraspClient(CELL, connect=[pool.endpoint], timeout_s=QUERY_TIMEOUT_S) as procs,
+        ):
+            procs.wait_for_service()
+            publish_frame(pool.endpoint, image, procs)
+            clients = {"threads": threads, "processes": procs}
+            for client in clients.values():
+                for _ in range(warmup):
+                    client.plan(CAMERA)
+            while len(rtt["threads"]) < n:
+                for name, client in clients.items():
+                    for _ in range(min(turn, n - len(rtt[name]))):
+                        t0 = time.perf_counter()
+                        reply = client.plan(CAMERA)
+                        rtt[name].append((time.perf_counter() - t0) * 1e3)
+                        plan[name].append(reply.timing_ms["plan"])
+    finally:
+        exit_code = pool.stop()
+    out: dict[str, Any] = {
+        name: {"round_trip": summary(rtt[name]), "plan_p50_ms": pct(plan[name], 50)} for name in rtt
+    }
+    out["extra_round_trip_p50_ms"] = (
+        out["processes"]["round_trip"]["p50_ms"] - out["threads"]["round_trip"]["p50_ms"]
+    )
+    out["extra_plan_p50_ms"] = out["processes"]["plan_p50_ms"] - out["threads"]["plan_p50_ms"]
+    out["turn"] = turn
+    out["service_exit"] = exit_code
+    return out
+
+
 def local_costs(reply_json: bytes, repeats: int = 200) -> dict[str, float]:
     """What a reply's JSON costs in-process: serialising (service) and parsing (client)."""
     obj = json.loads(reply_json)
@@ -444,6 +489,15 @@ def print_report(res: dict[str, Any]) -> None:
             f"{t['lost']:5d} {t['mismatched']:5d} {t['other']:5d}"
             + (f"  {t['errors_by_code']}" if t["errors_by_code"] else "")
         )
+    q = res["cases"]["one_client_threads_vs_processes"]
+    print(
+        f"\none client, one query at a time, in turns of {q['turn']}: round trip p50 "
+        f"{q['threads']['round_trip']['p50_ms']:.2f} ms (planning threads) against "
+        f"{q['processes']['round_trip']['p50_ms']:.2f} ms (--processes 2): "
+        f"{q['extra_round_trip_p50_ms']:+.2f} ms, of which plan "
+        f"{q['extra_plan_p50_ms']:+.2f} ms ({q['threads']['plan_p50_ms']:.2f} against "
+        f"{q['processes']['plan_p50_ms']:.2f})"
+    )
     print()
     for k, v in res["targets"].items():
         print(f"target {k}: {v['description']}: {'met' if v['met'] else 'MISSED'}")
@@ -493,6 +547,7 @@ def run(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
         finally:
             echo_session.close()
         tput = [throughput(svc.endpoint, c, per_client[c]) for c in levels]
+        pooled = pool_latency(svc.endpoint, tmp, image, args.requests, args.warmup)
         with GraspClient(CELL, connect=[svc.endpoint], timeout_s=QUERY_TIMEOUT_S) as client:
             health = client.health(SERVICE_ID)
             reply_json = json.dumps(client.plan(CAMERA).raw).encode()
@@ -567,6 +622,7 @@ def run(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
             "echo_request": echo1,
             "echo_png": echo2,
             "throughput": tput,
+            "one_client_threads_vs_processes": pooled,
         },
         "overhead_breakdown_case1": breakdown,
         "service_health_after_throughput": {k: v for k, v in health.items() if k != "config"},
