@@ -417,7 +417,7 @@ def _plan_for(plans: int, out: Any) -> None:
     out.put(plans / (time.perf_counter() - t0))
 
 
-def planning_scaling(plans: int = 600, rounds: int = 3) -> dict[str, Any]:
+def planning_scaling(plans: int = 1000, rounds: int = 5) -> dict[str, Any]:
     """Plans per second of one planning process alone and of two at once (their sum), with
     nothing else running, in alternating rounds: how far this machine's two cores scale on
     planning alone, whatever the service does (the median of the rounds' ratios)."""
