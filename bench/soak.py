@@ -536,7 +536,9 @@ def main() -> int:
     )
     p.add_argument("--warmup", type=int, default=20, help="untimed queries per client per phase")
     p.add_argument(
-        "--quick", action="store_true", help="a short run: 4 clients, 100 / 50 queries, warm-up 25"
+        "--quick",
+        action="store_true",
+        help="a short run: 4 clients, 100 / 50 queries, warm-up 25, one round",
     )
     p.add_argument("--full-args", default=" ".join(FULL_ARGS), help="service options, full phase")
     p.add_argument("--rounds", type=int, default=3, help="pairs of phases (order alternating)")
@@ -552,28 +554,23 @@ def main() -> int:
     rounds = []
     with tempfile.TemporaryDirectory(prefix="quadgrasp-soak-") as d:
         tmp = Path(d)
+        configs = {
+            "single": (SINGLE_ARGS, args.single_requests),
+            "full": (args.full_args.split(), args.requests),
+        }
         for k in range(args.rounds):
-            run: dict[str, dict[str, Any]] = {}
-            for name in ("single", "full") if k % 2 == 0 else ("full", "single"):
-                run[name] = (
-                    phase(
-                        f"single-{k + 1}",
-                        SINGLE_ARGS,
-                        args.clients,
-                        args.single_requests,
-                        args.warmup,
-                        tmp,
-                    )
-                    if name == "single"
-                    else phase(
-                        f"full-{k + 1}",
-                        args.full_args.split(),
-                        args.clients,
-                        args.requests,
-                        args.warmup,
-                        tmp,
-                    )
+            order = ("single", "full") if k % 2 == 0 else ("full", "single")
+            run = {
+                name: phase(
+                    f"{name}-{k + 1}",
+                    configs[name][0],
+                    args.clients,
+                    configs[name][1],
+                    args.warmup,
+                    tmp,
                 )
+                for name in order
+            }
             rounds.append(paired(run["single"], run["full"]))
         if args.keep_logs is not None:
             args.keep_logs.mkdir(parents=True, exist_ok=True)
