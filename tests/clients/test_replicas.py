@@ -139,9 +139,9 @@ def _held_then_left(silent: _SilentReplica, ask: Callable[[], object]) -> object
     return outcome[0]
 
 
-def test_a_query_held_by_a_replica_that_goes_is_asked_again_at_once(tmp_path: Path) -> None:
+def test_a_query_held_by_a_replica_that_goes_is_asked_again(tmp_path: Path) -> None:
     """Two queries in turn (one per replica); the one held by svc-a is asked again of svc-b
-    as soon as svc-a's token goes."""
+    GONE_GRACE_S after svc-a's token goes, long before its 60 s timeout."""
     img = np.ascontiguousarray(demo_scene("ellipse").image)
     with (
         _silent_and_real(tmp_path) as (endpoint, silent),
@@ -176,7 +176,8 @@ def test_async_query_held_by_a_replica_that_goes_is_asked_again(tmp_path: Path) 
 
 
 def test_the_last_replica_going_ends_a_held_query_with_a_typed_timeout(tmp_path: Path) -> None:
-    """No replica left to ask: GraspTimeout at once, saying the instance went away."""
+    """No replica left to ask: GraspTimeout GONE_GRACE_S after the token goes, saying the
+    instance went away."""
     router = start_router()
     silent = _SilentReplica(router.endpoint, "svc-a")
     try:
@@ -188,6 +189,44 @@ def test_the_last_replica_going_ends_a_held_query_with_a_typed_timeout(tmp_path:
         router.stop()
     assert isinstance(failure, GraspTimeout)
     assert "went away before answering" in str(failure)
+
+
+def test_a_service_stopping_gracefully_still_answers_its_queued_queries(tmp_path: Path) -> None:
+    """SIGTERM withdraws the token first, then answers the queued queries: the clients waiting
+    for those answers get them (the token going does not end their wait at once)."""
+    svc = start_service("--workers", "1", service_id="svc-stop", log_path=tmp_path / "s.log")
+    heavy = _heavy_scene()
+    answered: list[str] = []
+    failed: list[str] = []
+    lock = threading.Lock()
+    try:
+        with GraspClient(connect=[svc.endpoint], timeout_s=60) as client:
+            client.wait_for_service()
+
+            def ask() -> None:
+                try:
+                    reply = client.plan("c", image=heavy, config={"early_stop": False})
+                    with lock:
+                        answered.append(reply.status)
+                except QuadgraspError as exc:
+                    with lock:
+                        failed.append(repr(exc))
+
+            threads = [threading.Thread(target=ask) for _ in range(4)]
+            for t in threads:
+                t.start()
+            deadline = time.monotonic() + 30
+            while client.health("svc-stop")["queued"] < 2:  # one planning, two or more waiting
+                assert time.monotonic() < deadline, "the queries never queued up"
+                time.sleep(0.01)
+            svc.proc.send_signal(signal.SIGTERM)
+            for t in threads:
+                t.join(timeout=60)
+    finally:
+        code = svc.stop()
+    assert code == 0, svc.log()
+    assert failed == []
+    assert answered == ["ok"] * 4
 
 
 def _wait_for(client: GraspClient | AsyncGraspClient, services: set[str]) -> None:

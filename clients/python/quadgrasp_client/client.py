@@ -50,6 +50,13 @@ from quadgrasp_client.session import (
 
 ImageArg = NDArray[np.uint8] | str | Path | None
 
+GONE_GRACE_S = 2.0
+"""How long a query still waits for its answer once the liveliness token of the service
+instance it was sent to goes. An instance stopping cleanly (SIGINT, SIGTERM) withdraws its
+token first and then answers the queries it has queued, within a few plans' time; one that
+died never answers, and a router does not always end such a query: after this the query is
+given up on (and asked of another live instance)."""
+
 
 class _ClientCore:
     """What both clients share: the session, the live services, requests and replies."""
@@ -107,14 +114,17 @@ class _ClientCore:
                     self._live.remove(sid)
                 gone = self._watchers.pop(sid, [])
             self._changed.notify_all()
-        for on_gone in gone:
-            on_gone()
+        if gone:
+            timer = threading.Timer(GONE_GRACE_S, lambda: [on_gone() for on_gone in gone])
+            timer.daemon = True
+            timer.start()
 
     def _watch(self, sid: str, on_gone: Callable[[], None], *, picked: bool) -> None:
-        """Call ``on_gone`` (once, on a Zenoh thread) if ``sid``'s token goes before
-        :meth:`_unwatch`; at once if ``sid`` was ``picked`` from the live ones and has gone
-        since. A query to a service that died may otherwise never end before its timeout (a
-        router can lose the end of a query routed to a session that is going)."""
+        """Call ``on_gone`` (once, on another thread) :data:`GONE_GRACE_S` after ``sid``'s
+        token goes, unless :meth:`_unwatch` comes first; at once if ``sid`` was ``picked``
+        from the live ones and has gone since (nothing was sent to it yet). A query to a
+        service that died may otherwise never end before its timeout (a router can lose the
+        end of a query routed to a session that is going)."""
         with self._lock:
             gone = picked and sid not in self._live
             if not gone:
@@ -290,6 +300,8 @@ class _Attempts:
         assert self._on_gone is None
 
         def fire() -> None:
+            if self._on_gone is not fire:  # that attempt is over
+                return
             self.gone = True
             on_gone()
 
