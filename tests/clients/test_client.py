@@ -170,6 +170,24 @@ def test_cli_publish_plan_and_health(service: ServiceProcess, tmp_path: Path) ->
     assert json.loads(health.stdout)["service_id"] == "svc-test"
 
 
+def test_a_query_no_instance_takes_ends_with_a_typed_timeout_that_says_so(
+    service: ServiceProcess,
+) -> None:
+    """Pinned to an instance that does not exist: Zenoh ends the query without a reply (no
+    queryable), the sync and async clients say so rather than "no reply within 30 s"."""
+    with GraspClient(connect=[service.endpoint], timeout_s=30) as client:
+        client.wait_for_service()
+        with pytest.raises(GraspTimeout, match="no service instance took it"):
+            client.plan("cam0", service_id="nobody")
+
+    async def run() -> None:
+        async with AsyncGraspClient(connect=[service.endpoint], timeout_s=30) as client:
+            with pytest.raises(GraspTimeout, match="no service instance took it"):
+                await client.plan("cam0", service_id="nobody")
+
+    asyncio.run(run())
+
+
 def test_publisher_frame_ids_count_up(service: ServiceProcess) -> None:
     img = np.asarray(demo_scene("circle").image)
     with CameraPublisher("cam9", connect=[service.endpoint], first_frame_id=5) as cam:

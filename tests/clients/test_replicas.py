@@ -193,7 +193,9 @@ def test_the_last_replica_going_ends_a_held_query_with_a_typed_timeout(tmp_path:
 
 def test_a_service_stopping_gracefully_still_answers_its_queued_queries(tmp_path: Path) -> None:
     """SIGTERM withdraws the token first, then answers the queued queries: the clients waiting
-    for those answers get them (the token going does not end their wait at once)."""
+    for those answers get them (the token going does not end their wait at once). Three heavy
+    queries and one worker; SIGTERM once two wait in the queue, so all three were received (a
+    query still on its way when the service stops is ended without a reply by Zenoh)."""
     svc = start_service("--workers", "1", service_id="svc-stop", log_path=tmp_path / "s.log")
     heavy = _heavy_scene()
     answered: list[str] = []
@@ -212,21 +214,22 @@ def test_a_service_stopping_gracefully_still_answers_its_queued_queries(tmp_path
                     with lock:
                         failed.append(repr(exc))
 
-            threads = [threading.Thread(target=ask) for _ in range(4)]
+            threads = [threading.Thread(target=ask) for _ in range(3)]
             for t in threads:
                 t.start()
             deadline = time.monotonic() + 30
-            while client.health("svc-stop")["queued"] < 2:  # one planning, two or more waiting
+            while client.health("svc-stop")["queued"] < 2:  # the other one is planning
                 assert time.monotonic() < deadline, "the queries never queued up"
                 time.sleep(0.01)
             svc.proc.send_signal(signal.SIGTERM)
             for t in threads:
                 t.join(timeout=60)
+            code = svc.proc.wait(timeout=30)  # no second signal: that one would cut it short
     finally:
-        code = svc.stop()
+        svc.stop()
     assert code == 0, svc.log()
-    assert failed == []
-    assert answered == ["ok"] * 4
+    assert failed == [], svc.log()
+    assert answered == ["ok"] * 3
 
 
 def _wait_for(client: GraspClient | AsyncGraspClient, services: set[str]) -> None:

@@ -258,6 +258,18 @@ class _ClientCore:
                 self._session.close()
 
 
+def ended_without_reply(what: str, timeout_s: float) -> GraspTimeout:
+    """The GraspTimeout of a query that Zenoh ended without any reply, before its timeout (a
+    query that times out gets Zenoh's ``Timeout`` error reply instead): no queryable took it,
+    e.g. it was on its way while the service instance stopped."""
+    return GraspTimeout(
+        what,
+        timeout_s,
+        reason="the query ended without a reply: no service instance took it "
+        "(one stopping, or gone)",
+    )
+
+
 class _Attempts:
     """Which replica to ask next for one query, and whether to ask another after a failure.
 
@@ -309,12 +321,13 @@ class _Attempts:
         self._core._watch(self._asking, fire, picked=self._service_id is None)
 
     def no_reply(self, what: str, timeout_s: float) -> GraspTimeout:
-        """The current attempt's GraspTimeout: its time ran out, or its replica went away."""
+        """The GraspTimeout of the current attempt's query, which ended without a reply: its
+        replica went away, or (Zenoh ended it) none took it."""
         if self.gone:
             return GraspTimeout(
                 what, timeout_s, reason="the service instance went away before answering"
             )
-        return GraspTimeout(what, timeout_s)
+        return ended_without_reply(what, timeout_s)
 
     def next(self) -> tuple[str, float]:
         """The replica to ask and the time left (GraspTimeout when none is left)."""
@@ -477,7 +490,7 @@ class GraspClient(_ClientCore):
         what = f"health query to {sid}"
         for reply in self._session.get(self.keys.health(sid), timeout=t):
             return self._health(reply, what, t)
-        raise GraspTimeout(what, t)
+        raise ended_without_reply(what, t)
 
     def close(self) -> None:
         """Close the session (if this client opened it)."""
@@ -536,7 +549,7 @@ class AsyncGraspClient(_ClientCore):
 
         def no_reply() -> GraspTimeout:
             if attempts is None:
-                return GraspTimeout(what, timeout_s)
+                return ended_without_reply(what, timeout_s)
             return attempts.no_reply(what, timeout_s)
 
         def settle(reply: zenoh.Reply | None) -> None:
@@ -551,7 +564,8 @@ class AsyncGraspClient(_ClientCore):
             loop.call_soon_threadsafe(settle, reply)
 
         def on_end() -> None:
-            # Called when the query is finished: after the replies, or at the timeout.
+            # Called when the query is finished: after its replies (a timed-out query gets
+            # Zenoh's Timeout error reply first), or without any.
             loop.call_soon_threadsafe(settle, None)
 
         if attempts is not None:
@@ -569,7 +583,7 @@ class AsyncGraspClient(_ClientCore):
         except GraspTimeout:
             raise  # the query's own (a TimeoutError too)
         except TimeoutError:
-            raise no_reply() from None
+            raise GraspTimeout(what, timeout_s) from None
 
     async def plan(
         self,
