@@ -261,12 +261,12 @@ class _ClientCore:
 def ended_without_reply(what: str, timeout_s: float) -> GraspTimeout:
     """The GraspTimeout of a query that Zenoh ended without any reply, before its timeout (a
     query that times out gets Zenoh's ``Timeout`` error reply instead): no queryable took it,
-    e.g. it was on its way while the service instance stopped."""
+    e.g. it was on its way while the service instance stopped, or an ACL dropped it."""
     return GraspTimeout(
         what,
         timeout_s,
         reason="the query ended without a reply: no service instance took it "
-        "(one stopping, or gone)",
+        "(it was stopping or gone, or access control refused the query)",
     )
 
 
@@ -306,8 +306,9 @@ class _Attempts:
             self._asking = None
 
     def watch(self, on_gone: Callable[[], None]) -> None:
-        """Call ``on_gone`` if the current attempt's replica goes away before the attempt ends
-        (its query will not be answered: end the wait, so that another replica is asked)."""
+        """Call ``on_gone`` :data:`GONE_GRACE_S` after the current attempt's replica goes away,
+        if the attempt has not ended by then (its query will not be answered: end the wait, so
+        that another replica is asked)."""
         assert self._asking is not None
         assert self._on_gone is None
 
