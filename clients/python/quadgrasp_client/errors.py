@@ -20,8 +20,9 @@ class ProtocolError(QuadgraspError, ValueError):
 
 
 class GraspTimeout(QuadgraspError, TimeoutError):
-    """No reply arrived within the timeout (or, with ``reason``, none will: the service
-    instance asked went away before answering)."""
+    """No reply arrived within the timeout; or, with ``reason``, why none will come (the
+    instance asked went away before answering, or Zenoh ended the query: no instance took
+    it)."""
 
     def __init__(self, what: str, timeout_s: float, *, reason: str | None = None) -> None:
         self.what = what
