@@ -185,6 +185,9 @@ def tree_cpu_s(pid: int) -> dict[str, float]:
 BUSY_BACKOFF_S = (0.002, 0.02)  # first and longest back-off after a busy reply (doubling)
 
 
+_COUNTS = ("ok", "error", "busy", "lost", "mismatched", "other")
+
+
 @dataclass
 class Tally:
     """What one client thread's plan queries gave; each script reports the fields it uses."""
@@ -220,12 +223,16 @@ class Tally:
         self.latencies_ms.append(latency_ms)
         self.plan_ms.append(reply.timing_ms.get("plan", math.nan))
 
+    def counts(self) -> dict[str, int]:
+        """The reply counts by outcome (ok, error, busy, lost, mismatched, other)."""
+        return {name: getattr(self, name) for name in _COUNTS}
+
     @staticmethod
     def combined(tallies: Iterable[Tally]) -> Tally:
         """Every client's tally in one: counts summed, lists joined in client order."""
         out = Tally()
         for t in tallies:
-            for name in ("ok", "error", "busy", "lost", "mismatched", "other"):
+            for name in _COUNTS:
                 setattr(out, name, getattr(out, name) + getattr(t, name))
             for name in ("mismatch_kinds", "errors_by_code", "by_service"):
                 merged: dict[str, int] = getattr(out, name)

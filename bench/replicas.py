@@ -139,12 +139,7 @@ def measure(
         "wall_s": wall,
         "plans_per_s": every.ok / wall,
         "latency_ok_ms": summary(every.latencies_ms),
-        "ok": every.ok,
-        "error": every.error,
-        "busy": every.busy,
-        "lost": every.lost,
-        "mismatched": every.mismatched,
-        "other": every.other,
+        **every.counts(),
         "by_service": dict(sorted(every.by_service.items())),
         "samples": every.samples[:5],
         "cpu_s_per_s": {
