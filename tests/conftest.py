@@ -10,7 +10,14 @@ import pytest
 
 from service.process import ServiceProcess, free_port, start_service
 
-__all__ = ["ServiceProcess", "free_port", "rrd_rows", "service", "start_service_in"]
+__all__ = [
+    "ServiceProcess",
+    "free_port",
+    "mcap_topic_counts",
+    "rrd_rows",
+    "service",
+    "start_service_in",
+]
 
 
 def rrd_rows(path: Path) -> collections.Counter[str]:
@@ -21,6 +28,19 @@ def rrd_rows(path: Path) -> collections.Counter[str]:
     for chunk in RrdReader(path).stream():
         rows[str(chunk.entity_path)] += chunk.num_rows
     return rows
+
+
+def mcap_topic_counts(path: Path) -> dict[str, int]:
+    """Messages per topic of a finished .mcap file, from its summary (mcap's own reader)."""
+    from mcap.reader import make_reader
+
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None, f"{path} has no summary"
+    return {
+        c.topic: summary.statistics.channel_message_counts.get(cid, 0)
+        for cid, c in summary.channels.items()
+    }
 
 
 def start_service_in(

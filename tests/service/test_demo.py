@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from tests.conftest import mcap_topic_counts
+
 
 def test_demo_prints_the_grasps_and_writes_its_files(tmp_path: Path) -> None:
     out = subprocess.run(
@@ -27,14 +29,6 @@ def test_demo_prints_the_grasps_and_writes_its_files(tmp_path: Path) -> None:
     for name in ("grasp.png", "session.rrd", "session.mcap"):
         assert (tmp_path / name).stat().st_size > 1000, name
     # The session holds the one plan and no refused query (the demo waits for its frame).
-    from mcap.reader import make_reader
-
-    with (tmp_path / "session.mcap").open("rb") as f:
-        summary = make_reader(f).get_summary()
-    assert summary is not None
-    counts = {
-        c.topic: summary.statistics.channel_message_counts.get(cid, 0)
-        for cid, c in summary.channels.items()
-    }
+    counts = mcap_topic_counts(tmp_path / "session.mcap")
     assert counts["/quadgrasp/reply"] == 1
     assert counts.get("/quadgrasp/log", 0) == 0

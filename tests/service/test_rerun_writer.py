@@ -15,7 +15,7 @@ from planner_core import Gripper, PlannerConfig, plan_grasp
 from planner_core.scenes import demo_scene
 from service.sinks.base import PlanBundle, PlanContext, PlanRecorder
 from service.sinks.rerun_writer import RerunWriter
-from tests.conftest import rrd_rows
+from tests.conftest import mcap_topic_counts, rrd_rows
 
 rerun_chunk = pytest.importorskip("rerun.chunk")
 
@@ -117,7 +117,6 @@ def test_grasp_plan_writes_an_rrd(tmp_path: Path) -> None:
 
 
 def test_the_service_records_every_plan_error_and_warning(tmp_path: Path) -> None:
-    from mcap.reader import make_reader
     from quadgrasp_client import GraspClient, UnknownCamera
     from quadgrasp_client.protocol import Keys
     from quadgrasp_client.session import open_session
@@ -145,13 +144,7 @@ def test_the_service_records_every_plan_error_and_warning(tmp_path: Path) -> Non
     rows = rrd_rows(rrd)
     assert rows["/camera/image"] == 3
     assert rows["/log"] == 5  # three plans, one error reply, one warning (the refused frame)
-    with mcap.open("rb") as f:
-        summary = make_reader(f).get_summary()
-    assert summary is not None
-    counts = {
-        c.topic: summary.statistics.channel_message_counts.get(cid, 0)
-        for cid, c in summary.channels.items()
-    }
+    counts = mcap_topic_counts(mcap)
     assert counts["/c/image"] == 3
     assert counts["/quadgrasp/reply"] == 3
     assert counts["/quadgrasp/log"] == 1
