@@ -177,9 +177,9 @@ class ProcessSinkHub:
     def submit(self, bundle: PlanBundle) -> bool:
         """Queue a bundle for writing; False (and counted as dropped) when the backlog is full
         or the bundle cannot be pickled (logged: a recording never fails a plan)."""
+        # Checked before pickling too, so that a full backlog costs no pickle.
         with self._lock:
-            if self._closed or len(self._backlog) >= self._depth:
-                self.dropped += 1
+            if not self._admits_locked():
                 return False
         try:
             payload = pickle.dumps(bundle, protocol=pickle.HIGHEST_PROTOCOL)
@@ -189,8 +189,7 @@ class ProcessSinkHub:
                 self.dropped += 1
             return False
         with self._lock:
-            if self._closed or len(self._backlog) >= self._depth:
-                self.dropped += 1
+            if not self._admits_locked():
                 return False
             was_idle = not self._backlog
             self._backlog.append(memoryview(_HEADER.pack(len(payload)) + payload))
@@ -198,6 +197,14 @@ class ProcessSinkHub:
             if self._backlog and was_idle:
                 self._wake.notify()  # a backlog begins: the drain thread keeps an eye on it
             return True
+
+    def _admits_locked(self) -> bool:
+        """Whether one more bundle may wait for the recorder; if not, it is counted dropped
+        (the lock is held)."""
+        if self._closed or len(self._backlog) >= self._depth:
+            self.dropped += 1
+            return False
+        return True
 
     def _flush_locked(self) -> None:
         """Write what the pipe takes now, without blocking (the lock is held)."""
