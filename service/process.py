@@ -54,6 +54,10 @@ class ServiceProcess:
         try:
             return self.proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
+            # Every thread's stack into its log first (service/cli.py registers SIGUSR1), so
+            # that a hang can be diagnosed from the log.
+            self.proc.send_signal(signal.SIGUSR1)
+            time.sleep(1.0)
             self.proc.kill()
             return self.proc.wait()
 

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import asyncio
+import ctypes
 import json
+import platform
 import signal
 import socket
 import subprocess
@@ -370,6 +372,52 @@ def test_sigterm_stops_cleanly_and_withdraws_the_token(tmp_path: Path) -> None:
         assert client.services() == []
     assert "signal=SIGTERM stopping" in svc.log()
     assert "stopped service_id=svc-term" in svc.log()
+
+
+# tgkill(2), which signals one thread of another process; its number per architecture.
+_SYS_TGKILL = {"x86_64": 234, "aarch64": 131}
+
+
+@pytest.mark.skipif(
+    sys.platform != "linux" or platform.machine() not in _SYS_TGKILL, reason="Linux tgkill"
+)
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_stop_signal_taken_by_a_zenoh_thread_still_stops_the_service(
+    tmp_path: Path, sig: signal.Signals
+) -> None:
+    """The kernel hands a process-directed signal to any of its threads that takes it first;
+    here it goes to one of Zenoh's, on purpose. The service used to sleep on through it
+    (its main thread was never woken to run the handler) until SIGKILL."""
+    svc = start_service_in(tmp_path, service_id="svc-thread-sig")
+    tasks = Path(f"/proc/{svc.proc.pid}/task")
+    names = {int(t.name): (t / "comm").read_text().strip() for t in tasks.iterdir()}
+    zenoh_tids = [tid for tid, name in names.items() if name.startswith(("rx-", "net-", "app-"))]
+    assert zenoh_tids, names
+    libc = ctypes.CDLL(None, use_errno=True)
+    assert libc.syscall(_SYS_TGKILL[platform.machine()], svc.proc.pid, zenoh_tids[0], sig) == 0
+    try:
+        code = svc.proc.wait(timeout=15)
+    except subprocess.TimeoutExpired:
+        svc.stop()  # a process-directed SIGINT does stop it
+        pytest.fail(f"the service ignored {sig.name} for 15 s:\n{svc.log()}")
+    assert code == 0
+    assert f"signal={sig.name} stopping" in svc.log()
+    assert "stopped service_id=svc-thread-sig" in svc.log()
+
+
+def test_sigusr1_dumps_every_thread_and_keeps_serving(tmp_path: Path) -> None:
+    svc = start_service_in(tmp_path, service_id="svc-usr1")
+    svc.proc.send_signal(signal.SIGUSR1)
+    deadline = time.monotonic() + 10
+    while "in wait_for_stop" not in svc.log() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    log = svc.log()
+    assert "in wait_for_stop" in log, log  # the main thread, waiting for a stop signal
+    assert "in _dispatch" in log  # and the planning threads
+    assert "in _work" in log
+    with GraspClient(connect=[svc.endpoint]) as client:
+        assert client.health()["service_id"] == "svc-usr1"
+    assert svc.stop() == 0
 
 
 def test_a_service_session_refused_by_its_router_says_the_router_answers() -> None:
