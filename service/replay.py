@@ -35,9 +35,10 @@ from mcap.exceptions import McapError
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 from numpy.typing import NDArray
+from quadgrasp_client import CameraPublisher, GraspClient, QuadgraspError
 from quadgrasp_client.cli import add_security_arguments, security_from_args
 from quadgrasp_client.protocol import FrameInfo, PartSelector
-from quadgrasp_client.session import Credentials, TlsClientSettings
+from quadgrasp_client.session import DEFAULT_ENDPOINT, Credentials, TlsClientSettings
 
 from planner_core import Gripper, PlannerConfig, PlannerError
 from planner_core.result import strip_timing
@@ -295,8 +296,6 @@ def republish(
     """Publish each recorded frame and re-send its query to a live service, at the recorded
     pace (``speed`` x); 0 when every query was answered. ``tls`` and ``credentials`` are the
     client's for a secured cell (one identity both publishes and queries)."""
-    from quadgrasp_client import CameraPublisher, GraspClient, QuadgraspError
-
     publishers: dict[str, CameraPublisher] = {}
     answered = failed = 0
     with GraspClient(
@@ -373,7 +372,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--connect",
         action="append",
         metavar="ENDPOINT",
-        help="with --republish (default tcp/127.0.0.1:7447)",
+        help=f"with --republish (default {DEFAULT_ENDPOINT})",
     )
     p.add_argument("--cell", default="cell0")
     p.add_argument("--speed", type=float, default=1.0, help="with --republish: pace factor")
@@ -393,13 +392,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.speed > 0:
         print("grasp-replay: --speed must be > 0", file=sys.stderr)
         return 2
-    from quadgrasp_client import QuadgraspError
-
     try:
         tls, credentials = security_from_args(p, args)
         return republish(
             args.file,
-            connect=args.connect or ["tcp/127.0.0.1:7447"],
+            connect=args.connect or [DEFAULT_ENDPOINT],
             cell=args.cell,
             speed=args.speed,
             timeout_s=args.timeout,
