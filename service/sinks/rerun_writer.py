@@ -96,7 +96,7 @@ def _cost_colours(cost: NDArray[np.float64]) -> NDArray[np.uint32]:
     g = np.rint(255 * (1 - t)).astype(np.uint32)
     rgba = (r << np.uint32(24)) | (g << np.uint32(16)) | np.uint32(40 << 8 | 0xFF)
     rgba[np.isnan(cost)] = 0x969696FF
-    return rgba.astype(np.uint32)
+    return rgba
 
 
 class RerunWriter:
