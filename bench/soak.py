@@ -331,12 +331,8 @@ def _soak(
         health = client.health(svc.service_id)
 
     every = Tally.combined(tallies)
-    cpu_total = (
-        cpu_after[str(svc.proc.pid)]
-        - cpu_before.get(str(svc.proc.pid), 0.0)
-        + sum(v - cpu_before.get(k, 0.0) for k, v in cpu_after.items() if k != str(svc.proc.pid))
-        + bench_cpu
-    )
+    # The service and each of its children (a child started meanwhile from 0), and the bench.
+    cpu_total = sum(v - cpu_before.get(k, 0.0) for k, v in cpu_after.items()) + bench_cpu
     return {
         # Everything on the machine that this soak runs (service, planners, clients, camera).
         "cores_used": cpu_total / wall,
