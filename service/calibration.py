@@ -191,6 +191,9 @@ class TableMapping:
         given = set(data)
         homography = {"table_from_image"}
         model = {"camera_matrix", "camera_from_table_rvec", "camera_from_table_tvec_mm"}
+        unknown = given - homography - model - {"dist_coeffs"}
+        if unknown:
+            raise ConfigError(owner, f"unknown keys {sorted(unknown)}")
         try:
             if given == homography:
                 return TableMapping(

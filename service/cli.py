@@ -12,11 +12,14 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 
+from quadgrasp_client.errors import QuadgraspError
+
 from service.config import ServiceConfig
 from service.errors import ConfigError
 from service.server import GraspService
 
 LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s %(message)s"
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -60,7 +63,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help="validate the configuration (--config, or this FILE), print it as JSON and exit",
     )
-    p.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
+    p.add_argument(
+        "--log-level",
+        default="INFO",
+        type=str.upper,
+        choices=LOG_LEVELS,
+        help="logging level (default INFO)",
+    )
     return p
 
 
@@ -85,14 +94,15 @@ def load_config(args: argparse.Namespace) -> ServiceConfig:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point: 0 after a clean shutdown, 2 on a configuration error."""
+    """Entry point: 0 after a clean shutdown, 2 on a configuration error, 1 when the service
+    cannot start (its Zenoh session does not open, a recording file cannot be made)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if isinstance(args.check_config, str):
         if args.config is not None and args.config != Path(args.check_config):
             parser.error("--check-config FILE and --config name two different files")
         args.config = Path(args.check_config)
-    logging.basicConfig(level=args.log_level.upper(), format=LOG_FORMAT, stream=sys.stderr)
+    logging.basicConfig(level=args.log_level, format=LOG_FORMAT, stream=sys.stderr)
     try:
         config = load_config(args)
     except ConfigError as exc:
@@ -113,7 +123,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     # (it works even when a thread holds the GIL, from the C signal handler).
     faulthandler.register(signal.SIGUSR1, all_threads=True)
     service = GraspService(config)
-    service.start()
+    try:
+        service.start()
+    except (QuadgraspError, OSError) as exc:
+        print(f"grasp-service: cannot start: {exc}", file=sys.stderr)
+        return 1
     try:
         wait_for_stop(stop)
     finally:

@@ -72,12 +72,22 @@ def _default_service_id() -> str:
     return f"svc-{host[:40] or 'host'}-{os.getpid()}"
 
 
+DEFAULT_LISTEN = ("tcp/127.0.0.1:7447",)
+"""Where a peer listens unless told otherwise (a client listens nowhere)."""
+
+
 @dataclass(frozen=True)
 class ZenohSettings:
-    """How the service's session joins the Zenoh network."""
+    """How the service's session joins the Zenoh network.
+
+    ``listen`` defaults to :data:`DEFAULT_LISTEN` for a peer. A client (``mode="client"``)
+    only connects: it listens nowhere, so the peer's default is dropped there, and any other
+    listen endpoint is refused (it would be ignored, and with ``tls`` it would fail the
+    encryption check).
+    """
 
     mode: Mode = "peer"
-    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    listen: tuple[str, ...] = DEFAULT_LISTEN
     connect: tuple[str, ...] = ()
     # Security (service/security.py); None: off.
     tls: TlsSettings | None = None
@@ -87,6 +97,8 @@ class ZenohSettings:
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client"):
             raise ConfigError("zenoh.mode", f"must be 'peer' or 'client', got {self.mode!r}")
+        if self.mode == "client" and self.listen == DEFAULT_LISTEN:
+            object.__setattr__(self, "listen", ())
         for name in ("listen", "connect"):
             value = getattr(self, name)
             if not all(isinstance(e, str) and "/" in e for e in value):
@@ -95,6 +107,12 @@ class ZenohSettings:
                 )
         if self.mode == "client" and not self.connect:
             raise ConfigError("zenoh.connect", "client mode needs at least one endpoint")
+        if self.mode == "client" and self.listen:
+            raise ConfigError(
+                "zenoh.listen",
+                f"a client listens nowhere, got {list(self.listen)!r}: remove it, or use "
+                "mode = 'peer'",
+            )
         if self.mode == "peer" and not self.listen and not self.connect:
             raise ConfigError("zenoh", "a peer needs a listen or a connect endpoint")
         for name, cls in (("tls", TlsSettings), ("auth", AuthSettings)):
@@ -164,7 +182,8 @@ class ServiceConfig:
     service_id: str = field(default_factory=_default_service_id)
     workers: int = 2
     # Planner processes: more throughput under many clients (both cores plan; bench/soak.py),
-    # at ~0.3-0.8 ms more latency a query for the frame's trip to the process; 0 by default.
+    # at ~1 ms more latency a query for a client asking one at a time (bench/service.py case
+    # 5: the hand-over, and a planner woken from idle); 0 by default.
     processes: int = 0
     queue_depth: int = 16
     frames_per_camera: int = 8
@@ -247,8 +266,8 @@ class ServiceConfig:
             name: TableMapping.from_dict(table, owner=f"cameras.{name}")
             for name, table in cameras_table.items()
         }
-        z = dict(data.get("zenoh", {}))
-        s = dict(data.get("service", {}))
+        z = _table(data, "zenoh")
+        s = _table(data, "service")
         for key in ("mode", "listen", "connect"):
             if overrides.get(key) is not None:
                 z[key] = overrides.pop(key)
@@ -270,7 +289,18 @@ class ServiceConfig:
             raise ConfigError("[service]", f"unknown keys {sorted(set(s) - snames)}")
         for key in ("listen", "connect"):
             if key in z:
-                if isinstance(z[key], str):
-                    z[key] = [z[key]]
-                z[key] = tuple(z[key])
+                value = [z[key]] if isinstance(z[key], str) else z[key]
+                if not isinstance(value, list | tuple):
+                    raise ConfigError(
+                        f"zenoh.{key}", f"must be an endpoint or a list of them, got {value!r}"
+                    )
+                z[key] = tuple(value)
         return ServiceConfig(zenoh=ZenohSettings(**z), cameras=cameras, **s)
+
+
+def _table(data: dict[str, Any], name: str) -> dict[str, Any]:
+    """A copy of the TOML table ``[name]`` (empty if absent); ConfigError if not a table."""
+    value = data.get(name, {})
+    if not isinstance(value, dict):
+        raise ConfigError(name, f"must be a table [{name}], got {value!r}")
+    return dict(value)

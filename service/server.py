@@ -134,7 +134,13 @@ class GraspService:
         if self.sinks is not None:
             self._log_handler = RecordingLogHandler(self.sinks, cfg.service_id)
             logging.getLogger("service").addHandler(self._log_handler)
-        self._session = session = cfg.zenoh.open_session(self.keys)
+        try:
+            self._session = session = cfg.zenoh.open_session(self.keys)
+        except BaseException:
+            # Nothing is declared yet: stop what was started, so that a service that cannot
+            # join the network exits without planner or recorder processes behind it.
+            self._close_pool_and_sinks()
+            raise
         self._plan_queryable = session.declare_queryable(
             self.keys.plan(cfg.service_id), zenoh.handlers.FifoChannel(4 * cfg.queue_depth)
         )
@@ -185,17 +191,21 @@ class GraspService:
         self._results.undeclare()
         self._session.close()
         self._session = None
+        self._close_pool_and_sinks()
+        _log.info(
+            "stopped service_id=%s %s",
+            self.config.service_id,
+            " ".join(f"{k}={v}" for k, v in self.counters.snapshot().items()),
+        )
+
+    def _close_pool_and_sinks(self) -> None:
+        """Stop the planner processes (after their jobs in flight) and the recording."""
         if self.planners is not None:
             self.planners.close()
         if self.sinks is not None:
             if self._log_handler is not None:
                 logging.getLogger("service").removeHandler(self._log_handler)
             self.sinks.close()
-        _log.info(
-            "stopped service_id=%s %s",
-            self.config.service_id,
-            " ".join(f"{k}={v}" for k, v in self.counters.snapshot().items()),
-        )
 
     # -- frames and health (Zenoh callback thread) ---------------------------------------
 

@@ -246,6 +246,10 @@ def test_calibrate_refuses_a_bad_square() -> None:
     [
         ("[cameras.cam0]\ntable_from_image = [[1, 0], [0, 1]]\n", r"cameras\.cam0"),
         ("[cameras.cam0]\nframe = 'table'\n", "give either"),
+        (
+            "[cameras.cam0]\nbogus = 1\ntable_from_image = [[1,0,0],[0,-1,0],[0,0,1]]\n",
+            r"cameras\.cam0.*unknown keys \['bogus'\]",
+        ),
         ('[cameras."bad/name"]\ntable_from_image = [[1,0,0],[0,-1,0],[0,0,1]]\n', "camera name"),
         ("cameras = 3\n", "tables"),
     ],

@@ -38,7 +38,9 @@ from quadgrasp_client.session import open_session
 from planner_core import plan_grasp
 from planner_core.result import strip_timing
 from planner_core.scenes import demo_scene, make_part, render_scene
+from service.cli import main as service_main
 from service.config import ZenohSettings
+from service.security import TlsSettings
 from tests.conftest import ServiceProcess, start_service_in
 
 
@@ -458,11 +460,8 @@ def test_check_config(tmp_path: Path) -> None:
     cfg = json.loads(out.stdout)
     assert cfg["cell"] == "press-3"
     assert cfg["workers"] == 3
-    assert cfg["zenoh"] == {
-        "mode": "client",
-        "listen": ["tcp/127.0.0.1:7447"],
-        "connect": ["tcp/10.0.0.1:7447"],
-    }
+    # A client listens nowhere: the peer's default listen endpoint is not reported for it.
+    assert cfg["zenoh"] == {"mode": "client", "listen": [], "connect": ["tcp/10.0.0.1:7447"]}
     for text, fragment in (
         ('[service]\ncell = "a/b"\n', "cell"),
         ("[service]\nworkers = 0\n", "workers"),
@@ -491,6 +490,66 @@ def test_check_config(tmp_path: Path) -> None:
     )
     assert short.returncode == 0, short.stderr
     assert json.loads(short.stdout)["cell"] == "press-3"
+
+
+@pytest.mark.parametrize(
+    ("text", "fragment"),
+    [
+        ("[zenoh]\nlisten = 5\n", "zenoh.listen"),
+        ("zenoh = 1\n", "must be a table [zenoh]"),
+        ("service = 1\n", "must be a table [service]"),
+        (
+            '[zenoh]\nmode = "client"\nconnect = ["tcp/10.0.0.1:7447"]\n'
+            'listen = ["tcp/0.0.0.0:1"]\n',
+            "a client listens nowhere",
+        ),
+    ],
+)
+def test_a_mistyped_config_is_a_config_error_not_a_traceback(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, fragment: str
+) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text)
+    assert service_main(["--check-config", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert fragment in err
+    assert "Traceback" not in err
+
+
+def test_an_unknown_log_level_is_a_usage_error(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as info:
+        service_main(["--log-level", "bogus", "--check-config"])
+    assert info.value.code == 2
+    assert "invalid choice: 'BOGUS'" in capsys.readouterr().err
+
+
+def test_a_client_config_with_tls_needs_no_empty_listen(tmp_path: Path) -> None:
+    """The peer's default listen endpoint (plain tcp) used to stay in a client's settings
+    and fail TLS's every-endpoint-encrypted check unless the file said ``listen = []``."""
+    ca = tmp_path / "ca.pem"
+    ca.write_text("-----BEGIN CERTIFICATE-----\nnot parsed here\n-----END CERTIFICATE-----\n")
+    settings = ZenohSettings(
+        mode="client",
+        connect=("tls/10.0.0.1:7447",),
+        tls=TlsSettings(root_ca_certificate=ca),
+    )
+    assert settings.listen == ()
+
+
+def test_a_service_that_cannot_listen_exits_1_with_one_line() -> None:
+    with socket.create_server(("127.0.0.1", 0)) as taken:
+        port = taken.getsockname()[1]
+        out = subprocess.run(
+            [sys.executable, "-m", "service", "--listen", f"tcp/127.0.0.1:{port}"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
+        )
+    assert out.returncode == 1
+    assert "grasp-service: cannot start: cannot open the service's zenoh session" in out.stderr
+    assert "Address already in use" in out.stderr
+    assert "Traceback" not in out.stderr
 
 
 def test_planner_processes_give_the_same_answers(tmp_path: Path) -> None:
