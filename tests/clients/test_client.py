@@ -22,10 +22,12 @@ from quadgrasp_client import (
     CameraPublisher,
     GraspClient,
     GraspTimeout,
+    PartSelector,
     ProtocolError,
     QuadgraspError,
     ServiceUnavailable,
 )
+from quadgrasp_client.frames import encode_file
 from quadgrasp_client.protocol import FrameInfo, Keys, PlanRequest, check_name
 from quadgrasp_client.session import open_session
 
@@ -269,3 +271,22 @@ def test_frame_attachments_are_validated_or_refused(obj: dict[str, object]) -> N
             assert 1 <= info.width <= 32768
             assert 1 <= info.height <= 32768
     assert code in {"ok", "bad_image"}
+
+
+def test_requests_the_client_cannot_send_are_protocol_errors(tmp_path: Path) -> None:
+    """Mistakes seen before sending raise ProtocolError with the service's code, not a
+    foreign exception (an unreadable image file was FileNotFoundError, an override that is
+    not a JSON value TypeError)."""
+    with pytest.raises(ProtocolError, match="cannot read the image") as info:
+        encode_file(tmp_path / "missing.png")
+    assert info.value.code == "bad_image"
+    req = PlanRequest(camera="cam0", config={"x": {1, 2}})
+    with pytest.raises(ProtocolError, match="must be JSON values") as info:
+        req.to_json()
+    assert info.value.code == "bad_request"
+
+
+def test_a_part_selector_takes_a_list() -> None:
+    assert PartSelector("near_px", [1, 2]) == PartSelector("near_px", (1, 2))  # type: ignore[arg-type]
+    with pytest.raises(ProtocolError, match="needs 2 numbers"):
+        PartSelector("near_px", [1, 2, 3])  # type: ignore[arg-type]

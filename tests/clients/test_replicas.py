@@ -13,6 +13,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+import pytest
 import zenoh
 from quadgrasp_client import AsyncGraspClient, GraspClient, GraspTimeout, QuadgraspError
 from quadgrasp_client.protocol import Keys
@@ -330,3 +331,84 @@ def test_a_slow_replica_gets_fewer_queries(tmp_path: Path) -> None:
     assert sum(served.values()) == 4 * 15
     # Round robin gives svc-b 30 of the 60; least outstanding at most a few.
     assert served["svc-b"] <= 60 // 4, served
+
+
+def test_waiting_for_a_replica_takes_from_the_query_timeout(tmp_path: Path) -> None:
+    """A replica that appears late into a query's timeout and never answers: the query
+    gives up when its one timeout is over, not that timeout after the replica came (it
+    took 2x the timeout before, in both clients)."""
+    timeout_s, late_s = 3.0, 2.0
+    router = start_router()
+    silents: list[_SilentReplica] = []
+
+    def ask(plan: Callable[[], object]) -> tuple[object, float]:
+        t0 = time.monotonic()
+        timer = threading.Timer(
+            late_s, lambda: silents.append(_SilentReplica(router.endpoint, "svc-late"))
+        )
+        timer.start()
+        try:
+            plan()
+        except QuadgraspError as exc:
+            return exc, time.monotonic() - t0
+        finally:
+            timer.join()
+        raise AssertionError("the silent replica answered")
+
+    async def ask_async() -> tuple[object, float]:
+        async with AsyncGraspClient(connect=[router.endpoint], timeout_s=timeout_s) as client:
+            t0 = time.monotonic()
+            timer = threading.Timer(
+                late_s, lambda: silents.append(_SilentReplica(router.endpoint, "svc-late-2"))
+            )
+            timer.start()
+            try:
+                await client.plan("cam0")
+            except QuadgraspError as exc:
+                return exc, time.monotonic() - t0
+            finally:
+                timer.join()
+        raise AssertionError("the silent replica answered")
+
+    try:
+        with GraspClient(connect=[router.endpoint], timeout_s=timeout_s) as client:
+            sync = ask(lambda: client.plan("cam0"))
+        for s in silents:
+            s.close()
+        silents.clear()
+        asynchronous = asyncio.run(ask_async())
+    finally:
+        for s in silents:
+            s.close()
+        router.stop()
+    for failure, elapsed in (sync, asynchronous):
+        assert isinstance(failure, GraspTimeout), failure
+        # The whole timeout, with room for a slow machine; 2x would be late_s + timeout_s.
+        assert elapsed < timeout_s + 0.8 * late_s, (failure, elapsed)
+
+
+@pytest.mark.parametrize("bad", [0, -1, float("nan"), float("inf"), True])
+def test_a_call_timeout_is_checked_like_the_constructor_s(bad: float) -> None:
+    router = start_router()
+    message = "timeout_s must be a finite number of seconds > 0"
+    try:
+        with GraspClient(connect=[router.endpoint], timeout_s=1.0) as client:
+            with pytest.raises(QuadgraspError, match=message):
+                client.plan("cam0", timeout_s=bad)
+            with pytest.raises(QuadgraspError, match=message):
+                client.health("svc-a", timeout_s=bad)
+            with pytest.raises(QuadgraspError, match=message):
+                client.wait_for_service(bad)
+
+        async def run() -> None:
+            async with AsyncGraspClient(connect=[router.endpoint], timeout_s=1.0) as client:
+                with pytest.raises(QuadgraspError, match=message):
+                    await client.plan("cam0", timeout_s=bad)
+                with pytest.raises(QuadgraspError, match=message):
+                    await client.health("svc-a", timeout_s=bad)
+                with pytest.raises(QuadgraspError, match=message):
+                    await client.wait_for_service(bad)
+
+        asyncio.run(run())
+    finally:
+        router.stop()

@@ -137,7 +137,11 @@ def build_parser() -> argparse.ArgumentParser:
     pub.add_argument("--camera", required=True)
     pub.add_argument("--fps", type=float, default=10.0)
     pub.add_argument("--loop", action="store_true", help="repeat the files forever")
-    pub.add_argument("--count", type=int, help="stop after this many frames")
+    pub.add_argument(
+        "--count",
+        type=int,
+        help="stop after this many frames (without --loop, each file is sent once at most)",
+    )
     health = sub.add_parser("health", parents=[common], help="print a service's health")
     health.add_argument("--service-id")
     return p
@@ -221,6 +225,7 @@ def _publish(
         prefix=args.prefix,
         connect=connect,
         mode=args.mode,
+        connect_timeout_s=args.timeout,
         tls=tls,
         credentials=credentials,
     ) as cam:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import threading
 import time
 import uuid
@@ -74,10 +75,8 @@ class _ClientCore:
         tls: TlsClientSettings | None = None,
         credentials: Credentials | None = None,
     ) -> None:
-        if not timeout_s > 0:
-            raise QuadgraspError(f"timeout_s must be > 0, got {timeout_s!r}")
         self.keys = Keys(cell, prefix)
-        self.timeout_s = float(timeout_s)
+        self.timeout_s = _checked_timeout(timeout_s)
         self._own_session = session is None
         self._session = session or open_session(
             mode=mode,
@@ -141,24 +140,33 @@ class _ClientCore:
                 if not watchers:
                     del self._watchers[sid]
 
+    def _timeout(self, timeout_s: float | None) -> float:
+        """A call's timeout: the client's default, or ``timeout_s`` checked as the
+        constructor checks it."""
+        return self.timeout_s if timeout_s is None else _checked_timeout(timeout_s)
+
     def services(self) -> list[str]:
         """The service ids currently alive for the cell, sorted."""
         with self._lock:
             return list(self._live)
 
     def _pick(
-        self, service_id: str | None, timeout_s: float, exclude: frozenset[str] = frozenset()
+        self,
+        service_id: str | None,
+        deadline: float,
+        timeout_s: float,
+        exclude: frozenset[str] = frozenset(),
     ) -> str:
         """A live service, counted as having one more query outstanding until
         :meth:`_release`: the one asked for, else, among the live ones not in ``exclude``
         (waiting for one), the one with the fewest of this client's queries outstanding, ties
-        broken in turn (so one query at a time goes round robin)."""
+        broken in turn (so one query at a time goes round robin). Waits until the monotonic
+        ``deadline``; ``timeout_s`` is the whole timeout, for the ServiceUnavailable."""
         if service_id is not None:
             sid = check_name("service", service_id)
             with self._lock:
                 self._outstanding[sid] = self._outstanding.get(sid, 0) + 1
             return sid
-        deadline = time.monotonic() + timeout_s
         with self._changed:
             while not (candidates := [s for s in self._live if s not in exclude]):
                 left = deadline - time.monotonic()
@@ -244,7 +252,10 @@ class _ClientCore:
         if reply.ok is None:
             self._raise_error(reply, what, timeout_s)
         assert reply.ok is not None
-        value = json.loads(reply.ok.payload.to_bytes())
+        try:
+            value = json.loads(reply.ok.payload.to_bytes())
+        except ValueError as exc:  # not UTF-8 JSON (JSONDecodeError, UnicodeDecodeError)
+            raise ProtocolError(f"health reply is not UTF-8 JSON: {exc}") from exc
         if not isinstance(value, dict):
             raise ProtocolError("health reply is not a JSON object")
         return value
@@ -256,6 +267,18 @@ class _ClientCore:
         finally:
             if self._own_session:
                 self._session.close()
+
+
+def _checked_timeout(timeout_s: object) -> float:
+    """``timeout_s`` as a float if it is a finite number of seconds > 0, else QuadgraspError."""
+    if (
+        not isinstance(timeout_s, int | float)
+        or isinstance(timeout_s, bool)
+        or not math.isfinite(timeout_s)
+        or timeout_s <= 0
+    ):
+        raise QuadgraspError(f"timeout_s must be a finite number of seconds > 0, got {timeout_s!r}")
+    return float(timeout_s)
 
 
 def ended_without_reply(what: str, timeout_s: float) -> GraspTimeout:
@@ -330,16 +353,24 @@ class _Attempts:
             )
         return ended_without_reply(what, timeout_s)
 
-    def next(self) -> tuple[str, float]:
-        """The replica to ask and the time left (GraspTimeout when none is left)."""
-        self._done()
-        self.gone = False
+    def left(self) -> float:
+        """Seconds left of the query's one timeout (GraspTimeout when none is)."""
         left = self._deadline - time.monotonic()
         if left <= 0:
-            tried = ", ".join(sorted(self._tried))
+            tried = ", ".join(sorted(self._tried)) or "no instance"
             raise GraspTimeout(f"plan query ({tried} tried)", self._timeout_s)
-        self._asking = self._core._pick(self._service_id, left, frozenset(self._tried))
-        return self._asking, left
+        return left
+
+    def next(self) -> tuple[str, float]:
+        """The replica to ask and the time left then (GraspTimeout when none is left):
+        waiting for a live replica takes from the same timeout."""
+        self._done()
+        self.gone = False
+        self.left()
+        self._asking = self._core._pick(
+            self._service_id, self._deadline, self._timeout_s, frozenset(self._tried)
+        )
+        return self._asking, self.left()
 
     def failed(self, sid: str, exc: GraspTimeout | Busy) -> None:
         """Note a failure; re-raise ``exc`` unless another live replica should be asked."""
@@ -396,7 +427,7 @@ class GraspClient(_ClientCore):
 
     def wait_for_service(self, timeout_s: float | None = None) -> str:
         """Block until a service instance is alive; its id. ServiceUnavailable on timeout."""
-        t = self.timeout_s if timeout_s is None else timeout_s
+        t = self._timeout(timeout_s)
         with self._changed:
             deadline = time.monotonic() + t
             while not self._live:
@@ -450,7 +481,7 @@ class GraspClient(_ClientCore):
         ------
         GraspTimeout, ServiceUnavailable, ServiceError (by code), ProtocolError
         """
-        t = self.timeout_s if timeout_s is None else timeout_s
+        t = self._timeout(timeout_s)
         req, data = self._request(
             camera,
             frame_id=frame_id,
@@ -484,7 +515,7 @@ class GraspClient(_ClientCore):
         self, service_id: str | None = None, *, timeout_s: float | None = None
     ) -> dict[str, Any]:
         """The health reply of one instance (default: the first alive)."""
-        t = self.timeout_s if timeout_s is None else timeout_s
+        t = self._timeout(timeout_s)
         sid = check_name(
             "service", service_id if service_id is not None else self.wait_for_service(t)
         )
@@ -522,15 +553,20 @@ class AsyncGraspClient(_ClientCore):
     """
 
     async def wait_for_service(self, timeout_s: float | None = None) -> str:
-        """Wait until a service instance is alive; its id."""
-        t = self.timeout_s if timeout_s is None else timeout_s
-        deadline = time.monotonic() + t
+        """Wait until a service instance is alive; its id. ServiceUnavailable on timeout."""
+        t = self._timeout(timeout_s)
+        return await self._wait_live(t, t)
+
+    async def _wait_live(self, wait_s: float, timeout_s: float) -> str:
+        """The first live instance, waiting at most ``wait_s`` (ServiceUnavailable naming
+        ``timeout_s``, the caller's whole timeout)."""
+        deadline = time.monotonic() + wait_s
         while True:
             live = self.services()
             if live:
                 return live[0]
             if time.monotonic() >= deadline:
-                raise ServiceUnavailable(self.keys.cell, t)
+                raise ServiceUnavailable(self.keys.cell, timeout_s)
             await asyncio.sleep(0.01)
 
     async def _get(
@@ -600,7 +636,7 @@ class AsyncGraspClient(_ClientCore):
         service_id: str | None = None,
     ) -> PlanReply:
         """Like :meth:`GraspClient.plan`, awaited."""
-        t = self.timeout_s if timeout_s is None else timeout_s
+        t = self._timeout(timeout_s)
         req, data = self._request(
             camera,
             frame_id=frame_id,
@@ -610,9 +646,11 @@ class AsyncGraspClient(_ClientCore):
             config=config,
             image=image,
         )
-        if service_id is None:
-            await self.wait_for_service(t)
         with _Attempts(self, service_id, t) as attempts:
+            if service_id is None:
+                # Waited for here, on the loop (the pick in next() would block it), and out of
+                # the query's one timeout.
+                await self._wait_live(attempts.left(), t)
             while True:
                 sid, left = attempts.next()
                 what = f"plan query to {sid}"
@@ -633,7 +671,7 @@ class AsyncGraspClient(_ClientCore):
         self, service_id: str | None = None, *, timeout_s: float | None = None
     ) -> dict[str, Any]:
         """The health reply of one instance (default: the first alive)."""
-        t = self.timeout_s if timeout_s is None else timeout_s
+        t = self._timeout(timeout_s)
         sid = check_name(
             "service", service_id if service_id is not None else await self.wait_for_service(t)
         )

@@ -65,7 +65,11 @@ def encode_file(
     encoding = _SUFFIXES.get(p.suffix.lower())
     if encoding is None:
         raise ProtocolError(f"{p}: only .png, .jpg and .jpeg files can be sent", code="bad_image")
-    data = p.read_bytes()
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        message = f"{p}: cannot read the image: {exc.strerror}"
+        raise ProtocolError(message, code="bad_image") from exc
     info = FrameInfo(
         encoding=encoding,
         frame_id=frame_id,

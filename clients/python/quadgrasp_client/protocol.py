@@ -314,9 +314,11 @@ class PartSelector:
     """
 
     kind: PartKind
-    value: tuple[float, ...]
+    value: tuple[float, ...]  # a list is taken as its tuple
 
     def __post_init__(self) -> None:
+        if isinstance(self.value, list):  # [x, y] reads as naturally as (x, y)
+            object.__setattr__(self, "value", tuple(self.value))
         if self.kind not in PART_KINDS:
             raise ProtocolError(f"request.part kind must be one of {PART_KINDS}, got {self.kind!r}")
         n = {"index": 1, "near_px": 2, "near_mm": 2, "roi_px": 4, "roi_mm": 4}[self.kind]
@@ -454,6 +456,8 @@ class PlanRequest:
             return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
         except ValueError as exc:
             raise ProtocolError(f"request overrides must be finite numbers: {exc}") from exc
+        except TypeError as exc:  # e.g. a set, or an array, among the overrides
+            raise ProtocolError(f"request overrides must be JSON values: {exc}") from exc
 
     @staticmethod
     def from_json(data: bytes | bytearray | memoryview | None) -> PlanRequest:
