@@ -544,7 +544,9 @@ class AsyncGraspClient(_ClientCore):
     """asyncio client of the grasp service; same parameters as :class:`GraspClient`.
 
     Queries do not block the event loop: replies arrive through Zenoh callbacks and resolve
-    futures on the loop.
+    futures on the loop. The constructor does: it opens the Zenoh session, waiting up to
+    ``timeout_s`` for the first connection, so make the client before the loop has other
+    work, or in ``await asyncio.to_thread(AsyncGraspClient, ...)``.
 
     Examples
     --------
