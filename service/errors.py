@@ -16,6 +16,15 @@ class ConfigError(GraspServiceError, ValueError):
         super().__init__(f"invalid service config ({where}): {problem}")
 
 
+class RecordingError(GraspServiceError):
+    """A file that cannot be read as a recorded quadgrasp session (grasp-replay)."""
+
+    def __init__(self, path: object, problem: str) -> None:
+        self.path = path
+        self.problem = problem
+        super().__init__(f"{path}: {problem}")
+
+
 class RequestError(GraspServiceError):
     """A request the service refuses: becomes an error reply ``{"code", "message"}``."""
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import struct
 import sys
 import time
 from collections.abc import Iterator, Sequence
@@ -31,6 +32,7 @@ import numpy as np
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from google.protobuf.message import DecodeError
 from mcap.exceptions import McapError
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
@@ -44,7 +46,7 @@ from planner_core import Gripper, PlannerConfig, PlannerError
 from planner_core.result import strip_timing
 from service.calibration import TableMapping
 from service.decode import decode_frame
-from service.errors import RequestError
+from service.errors import RecordingError, RequestError
 from service.handler import plan_reply
 from service.sinks.base import PlanContext, PlanRecorder
 from service.sinks.mcap_writer import TOPIC_LOG, TOPIC_REPLY, TOPIC_REQUEST
@@ -81,44 +83,81 @@ def _decode_compressed(msg: CompressedImage) -> NDArray[np.uint8]:
     return decode_frame(msg.data, info, max_bytes=1 << 40, max_pixels=1 << 40)
 
 
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
 def read_plans(path: Path) -> Iterator[RecordedPlan]:
-    """The recorded plans of an MCAP file, in order (a cut file: up to its last chunk)."""
+    """The recorded plans of an MCAP file, in order (a cut file: up to its last chunk).
+
+    Raises RecordingError: not an MCAP file, or a message on one of quadgrasp's topics that
+    does not decode as what the service writes there.
+    """
     channels: dict[int, Channel] = {}
     current: RecordedPlan | None = None
     with path.open("rb") as f:
+        if f.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
+            raise RecordingError(path, "is not an MCAP file (it does not start with MCAP's magic)")
+        f.seek(0)
         try:
             for record in StreamReader(f, skip_magic=False).records:
                 if isinstance(record, Channel):
                     channels[record.id] = record
                     continue
-                if not isinstance(record, Message):
+                if not isinstance(record, Message) or record.channel_id not in channels:
                     continue
                 topic = channels[record.channel_id].topic
                 if topic == TOPIC_REQUEST:
                     if current is not None:
                         yield current
-                    current = RecordedPlan(json.loads(record.data), record.log_time)
-                elif current is None:
-                    continue
-                elif topic.endswith("/image"):
-                    msg = RawImage()
-                    msg.ParseFromString(record.data)
-                    current.image = _image(msg)
-                elif topic.endswith("/image/compressed"):
-                    compressed = CompressedImage()
-                    compressed.ParseFromString(record.data)
-                    current.image = _decode_compressed(compressed)
-                elif topic == TOPIC_REPLY:
-                    current.reply = json.loads(record.data)
-                elif topic == TOPIC_LOG:
-                    log = Log()
-                    log.ParseFromString(record.data)
-                    current.error = log.message
-        except (McapError, EOFError) as exc:
-            # A crash leaves a partial last chunk: what came before it is still good.
-            _log.warning("%s ends early (%s); read up to its last complete chunk", path, exc)
+                    current = RecordedPlan(_json(path, topic, record.data), record.log_time)
+                elif current is not None:
+                    _add(path, current, topic, record.data)
+        except (McapError, EOFError, struct.error) as exc:
+            # A crash leaves a partial last chunk (or summary): what came before it is good.
+            _log.warning(
+                "%s ends early at byte %d of %d (%s: %s); read up to its last complete chunk",
+                path,
+                f.tell(),
+                path.stat().st_size,
+                type(exc).__name__,
+                exc,
+            )
     if current is not None:
         yield current
+
+
+def _json(path: Path, topic: str, data: bytes) -> dict[str, Any]:
+    """A JSON object message of ``topic``; RecordingError if it is none."""
+    try:
+        value = json.loads(data)
+    except ValueError as exc:
+        raise RecordingError(path, f"a message on {topic} is not JSON ({exc})") from exc
+    if not isinstance(value, dict):
+        raise RecordingError(path, f"a message on {topic} is not a JSON object")
+    return value
+
+
+def _add(path: Path, plan: RecordedPlan, topic: str, data: bytes) -> None:
+    """Add one message of the plan's bundle (its frame, reply or error) to ``plan``."""
+    try:
+        if topic.endswith("/image"):
+            msg = RawImage()
+            msg.ParseFromString(data)
+            plan.image = _image(msg)
+        elif topic.endswith("/image/compressed"):
+            compressed = CompressedImage()
+            compressed.ParseFromString(data)
+            plan.image = _decode_compressed(compressed)
+        elif topic == TOPIC_REPLY:
+            plan.reply = _json(path, topic, data)
+        elif topic == TOPIC_LOG:
+            log = Log()
+            log.ParseFromString(data)
+            plan.error = log.message
+    except (DecodeError, ValueError, KeyError, RequestError) as exc:
+        raise RecordingError(
+            path, f"a message on {topic} is not what quadgrasp records there ({exc})"
+        ) from exc
 
 
 def _settings(req: dict[str, Any]) -> tuple[GripperSpec, PlannerConfig, TableMapping | None]:
@@ -165,9 +204,14 @@ def _progress(i: int, label: str) -> None:
         print(f"\r{label} {i}", end="", file=sys.stderr, flush=True)
 
 
+_NO_PLANS = "holds no recorded plan request: not a quadgrasp session, or one that recorded none"
+
+
 def verify(path: Path) -> int:
-    """Re-plan every recorded request; 0 when all match, 1 otherwise."""
+    """Re-plan every recorded request; 0 when all match, 1 otherwise (RecordingError: not a
+    session, or one without a single request)."""
     checked = skipped = failed = 0
+    i = 0
     for i, plan in enumerate(read_plans(path), start=1):
         _progress(i, "verifying")
         if plan.image is None:
@@ -206,6 +250,8 @@ def verify(path: Path) -> int:
             )
     if sys.stderr.isatty():
         print(file=sys.stderr)
+    if i == 0:
+        raise RecordingError(path, _NO_PLANS)
     print(
         f"{path}: {checked} plans verified, {failed} differ, {skipped} without a plan "
         "(refused requests)"
@@ -240,10 +286,16 @@ def summary(path: Path) -> dict[str, Any]:
 
 
 def to_rrd(path: Path, out: Path) -> int:
-    """The session as a Rerun recording (each plan traced again: replans are identical)."""
+    """The session as a Rerun recording (each plan traced again: replans are identical).
+
+    ``out`` is made once the first plan has been read, so a file that is no session leaves
+    nothing behind; it may not be ``path`` itself (RecordingError).
+    """
     from service.sinks.rerun_writer import RerunWriter  # rerun is heavy: import on demand
 
-    writer = RerunWriter(out)
+    if out.resolve() == path.resolve():
+        raise RecordingError(out, "is the session being converted: give another OUT.rrd")
+    writer: RerunWriter | None = None
     n = 0
     try:
         for i, plan in enumerate(read_plans(path)):
@@ -275,10 +327,18 @@ def to_rrd(path: Path, out: Path) -> int:
             if plan.error is not None:
                 rec.bundle.error = ("recorded", plan.error)
             rec.bundle.reply = plan.reply
+            if writer is None:
+                try:
+                    writer = RerunWriter(out)
+                except (OSError, RuntimeError) as exc:  # rerun raises RuntimeError for paths
+                    raise RecordingError(out, f"cannot be written: {exc}") from exc
             writer.write(rec.bundle)
             n += 1
     finally:
-        writer.close()
+        if writer is not None:
+            writer.close()
+    if writer is None:
+        raise RecordingError(path, _NO_PLANS)
     print(f"{out}: {n} plans from {path}")
     return 0
 
@@ -380,15 +440,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     add_security_arguments(p)
     args = p.parse_args(argv)
     if not args.file.is_file():
-        print(f"grasp-replay: no such file {args.file}", file=sys.stderr)
+        what = "is a directory, not a file" if args.file.is_dir() else "no such file"
+        print(f"grasp-replay: {args.file}: {what}", file=sys.stderr)
         return 2
-    if args.verify:
-        return verify(args.file)
-    if args.rrd:
-        return to_rrd(args.file, args.rrd)
-    if args.summary:
-        print(json.dumps(summary(args.file), indent=2))
-        return 0
+    try:
+        if args.verify:
+            return verify(args.file)
+        if args.rrd:
+            return to_rrd(args.file, args.rrd)
+        if args.summary:
+            print(json.dumps(summary(args.file), indent=2))
+            return 0
+    except RecordingError as exc:
+        print(f"grasp-replay: {exc}", file=sys.stderr)
+        return 2
     if not args.speed > 0:
         print("grasp-replay: --speed must be > 0", file=sys.stderr)
         return 2

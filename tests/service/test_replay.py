@@ -13,6 +13,7 @@ import pytest
 
 from planner_core import Gripper, plan_grasp
 from planner_core.scenes import demo_scene
+from service.replay import main as replay_main
 from service.replay import read_plans, summary, verify
 from service.sinks.base import PlanContext, PlanRecorder
 from service.sinks.mcap_writer import McapWriter
@@ -115,3 +116,76 @@ def test_republish_to_a_live_service(service: ServiceProcess, tmp_path: Path) ->
     assert out.returncode == 0, out.stdout + out.stderr
     golden = json.loads((RECORDINGS / "shapes.summary.json").read_text())
     assert f"{golden['planned']} queries answered, 0 failed" in out.stdout
+
+
+def _foreign_mcap(path: Path) -> Path:
+    """A valid MCAP file another tool wrote: no quadgrasp topic in it."""
+    from mcap.writer import Writer
+
+    with path.open("wb") as f:
+        w = Writer(f)
+        w.start()
+        schema = w.register_schema("x", "jsonschema", b"{}")
+        channel = w.register_channel("/other", "json", schema)
+        w.add_message(channel, 0, b"{}", 0)
+        w.finish()
+    return path
+
+
+@pytest.mark.parametrize(
+    ("content", "mode", "fragment"),
+    [
+        (b"", "--verify", "is not an MCAP file"),
+        (b"hello\n", "--summary", "is not an MCAP file"),
+        (b"RRF2....", "--rrd", "is not an MCAP file"),
+        (None, "--verify", "holds no recorded plan request"),
+        (None, "--rrd", "holds no recorded plan request"),
+    ],
+)
+def test_a_file_that_is_no_session_is_an_error_not_a_pass(
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    content: bytes | None,
+    mode: str,
+    fragment: str,
+) -> None:
+    """Empty, text, an .rrd by mistake, another tool's MCAP: exit 2 and say so (they all
+    'verified' 0 plans with exit 0, and --rrd wrote an empty recording)."""
+    path = tmp_path / "x.mcap"
+    if content is None:
+        _foreign_mcap(path)
+    else:
+        path.write_bytes(content)
+    out = tmp_path / "out.rrd"
+    args = [str(path), mode, *([str(out)] if mode == "--rrd" else [])]
+    assert replay_main(args) == 2
+    err = capsys.readouterr().err
+    assert fragment in err
+    assert "Traceback" not in err
+    assert not out.exists()
+
+
+def test_rrd_refuses_to_overwrite_the_session_it_converts(tmp_path: Path) -> None:
+    victim = tmp_path / "cell.mcap"
+    shutil.copy(RECORDINGS / "cell.mcap", victim)
+    before = victim.read_bytes()
+    assert replay_main([str(victim), "--rrd", str(victim)]) == 2
+    assert victim.read_bytes() == before
+
+
+@pytest.mark.parametrize("keep", [4, 20, 100, -1000])
+def test_a_file_cut_anywhere_reads_without_a_traceback(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], keep: int
+) -> None:
+    """Cuts inside the magic, a record header or the summary section raised struct.error."""
+    data = (RECORDINGS / "tray.mcap").read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:keep])
+    code = replay_main([str(cut), "--summary"])
+    captured = capsys.readouterr()
+    assert "Traceback" not in captured.err
+    if keep == -1000:  # every chunk is there: every plan reads
+        assert code == 0
+        assert json.loads(captured.out)["plans"] == summary(RECORDINGS / "tray.mcap")["plans"]
+    else:
+        assert code in (0, 2)
