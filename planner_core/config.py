@@ -16,6 +16,9 @@ SegmentationMethod = Literal["background", "local", "otsu"]
 ClippedPartPolicy = Literal["error", "skip"]
 # Largest PlannerConfig.top_k: enough alternatives for any cell, and a bound on the reply size.
 MAX_TOP_K = 32
+# Largest blur sigma: a kernel side is ~4 sigma, and a sigma from a request must not make
+# one plan take minutes (1e4 took 110 s) or overflow OpenCV's kernel size (1e6, 1e308).
+MAX_SIGMA_PX = 32.0
 # Largest Gripper.max_opening_px: far wider than any grasp in a camera frame (the opening only
 # bounds the contacts' distance, so it costs nothing; the bound keeps requests sane).
 MAX_OPENING_PX = 32768.0
@@ -36,8 +39,11 @@ def _is_real(value: object) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
 
 
-def _finite(owner: str, name: str, value: object, *, positive: bool = False) -> None:
-    """Check a float field is a finite real number (and > 0 if ``positive``)."""
+def _finite(
+    owner: str, name: str, value: object, *, positive: bool = False, at_most: float = math.inf
+) -> None:
+    """Check a float field is a finite real number, >= 0 (> 0 if ``positive``) and at most
+    ``at_most``."""
     _require(owner, name, value, _is_real(value), "must be a real number")
     assert isinstance(value, int | float)
     _require(owner, name, value, math.isfinite(value), "must be finite")
@@ -45,6 +51,7 @@ def _finite(owner: str, name: str, value: object, *, positive: bool = False) -> 
         _require(owner, name, value, value > 0, "must be > 0")
     else:
         _require(owner, name, value, value >= 0, "must be >= 0")
+    _require(owner, name, value, value <= at_most, f"must be at most {at_most:g}")
 
 
 def _integer(owner: str, name: str, value: object, lo: int, hi: int) -> None:
@@ -151,12 +158,17 @@ class PlannerConfig(_FromDict):
         Otsu threshold, a baseline that fails under uneven light. Polarity (bright or dark
         parts) is decided from the image border. Default ``"background"``.
     smoothing_sigma_px : float
-        Gaussian blur before thresholding (noise suppression); 0 disables. Default 1.0.
+        Gaussian blur before thresholding (noise suppression), 0..32 px; 0 disables.
+        Default 1.0.
     normal_sigma_px : float
-        Gaussian blur of the part mask from which the boundary orientation is taken. Default 2.0.
+        Gaussian blur of the part mask from which the boundary orientation is taken,
+        (0, 32] px. Default 2.0.
     min_contrast : float
-        Smallest difference (grey levels) between the mean part and mean background levels for
-        anything to count as a part; below it the image is taken as empty. Default 15.
+        Smallest contrast (grey levels, >= 0) between parts and background for anything to
+        count as a part; below it the image is taken as empty. It is measured on the
+        low-resolution image the segmentation first looks at (block means, at most 48 px on
+        the long side), so a part much smaller than a block is diluted there and needs more
+        contrast than this. Default 15.
     local_block_px : int
         Neighbourhood side for ``segmentation="local"`` (odd, >= 3). Default 101.
     background_degree : int
@@ -201,16 +213,11 @@ class PlannerConfig(_FromDict):
 
     def __post_init__(self) -> None:
         owner = "PlannerConfig"
-        for name in (
-            "a_curvature",
-            "b_parallelism",
-            "c_com_distance",
-            "smoothing_sigma_px",
-            "min_contrast",
-        ):
+        for name in ("a_curvature", "b_parallelism", "c_com_distance", "min_contrast"):
             _finite(owner, name, getattr(self, name))
         _finite(owner, "accept_cost", self.accept_cost, positive=True)
-        _finite(owner, "normal_sigma_px", self.normal_sigma_px, positive=True)
+        _finite(owner, "smoothing_sigma_px", self.smoothing_sigma_px, at_most=MAX_SIGMA_PX)
+        _finite(owner, "normal_sigma_px", self.normal_sigma_px, positive=True, at_most=MAX_SIGMA_PX)
         _integer(owner, "max_level", self.max_level, 1, 10)
         _require(
             owner,

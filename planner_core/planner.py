@@ -320,7 +320,7 @@ def _plan_part(
                 region.bbox,
                 region.centroid_xy,
                 region.area_px,
-                ctx.encoded,
+                _read_only(ctx.encoded),
                 ctx.origin,
             ),
         )
@@ -407,6 +407,14 @@ def _plan_part(
     )
 
 
+def _read_only(a: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """A read-only view of one of the planner's arrays, for an observer (who could otherwise
+    change the plan by writing to it)."""
+    view = a.view()
+    view.flags.writeable = False
+    return view
+
+
 def _emit_level(trace: TraceObserver, ctx: _PartContext, s: _Scored, stats: LevelStats) -> None:
     """Send one level's window and candidate events; they hold the planner's compact arrays and
     build their image-coordinate arrays only when an observer reads them."""
@@ -430,7 +438,9 @@ def _emit_level(trace: TraceObserver, ctx: _PartContext, s: _Scored, stats: Leve
     values = np.concatenate(
         [s.p1, s.p2, np.stack([s.width, s.curvature, s.parallelism, s.com_distance, s.cost])]
     )
-    scored = ScoredCandidates(s.n, s.f, ctx.rays[:, s.idx], values, s.reason_f, ctx.origin)
+    scored = ScoredCandidates(
+        s.n, s.f, ctx.rays[:, s.idx], values, _read_only(s.reason_f), ctx.origin
+    )
     emit(trace, "on_candidates", CandidateBatch(idx, stats.level, scored))
 
 

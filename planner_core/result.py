@@ -66,8 +66,10 @@ class Grasp:
     Attributes
     ----------
     p1 : tuple of float
-        First contact (x, y): where the jaw face of finger 1 touches the part's boundary. It is
-        the sampled midline pixel moved half a pixel outward along the normal, onto the edge.
+        First contact (x, y): where the jaw face of finger 1 touches the part's boundary: the
+        sampled midline pixel's centre moved back along the inward normal to where that line
+        crosses the part's pixel edge (located to 1/32 px; typically 0.5-1.6 px from the
+        centre, depending on the normal's direction).
     p2 : tuple of float
         Opposite contact (x, y), the first exit of the inward normal ray from p1.
     center : tuple of float

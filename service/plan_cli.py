@@ -119,14 +119,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.rrd:
         from service.sinks.rerun_writer import RerunWriter  # rerun is heavy: import on demand
 
-        writer = RerunWriter(args.rrd)
-        writer.write(trace.bundle)
-        writer.close()
+        try:
+            writer = RerunWriter(args.rrd)
+            writer.write(trace.bundle)
+            writer.close()
+        except (OSError, RuntimeError) as exc:  # rerun raises RuntimeError for a bad path
+            print(f"grasp-plan: cannot write {args.rrd}: {exc}", file=sys.stderr)
+            return 2
         _log.info("rerun recording written to %s", args.rrd)
     if args.overlay:
-        args.overlay.parent.mkdir(parents=True, exist_ok=True)
         canvas = draw_overlay(image, result, gripper=gripper, trace=trace)
-        if not cv2.imwrite(str(args.overlay), canvas):
+        try:
+            args.overlay.parent.mkdir(parents=True, exist_ok=True)
+            written = cv2.imwrite(str(args.overlay), canvas)
+        except (OSError, cv2.error) as exc:  # a parent that is a file; an unknown extension
+            print(f"grasp-plan: cannot write {args.overlay}: {exc}", file=sys.stderr)
+            return 2
+        if not written:
             print(f"grasp-plan: cannot write {args.overlay}", file=sys.stderr)
             return 2
         _log.info("overlay written to %s", args.overlay)

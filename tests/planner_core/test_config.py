@@ -81,6 +81,12 @@ def test_gripper_maximums_are_allowed_and_match_the_request_schema() -> None:
         ("on_clipped_part", "ignore"),
         ("early_stop", 1),
         ("normal_sigma_px", 0.0),
+        # A request could set these: 1e4 made one plan take 110 s, 1e6 and 1e308 crashed
+        # in OpenCV and in the kernel size.
+        ("smoothing_sigma_px", 1e4),
+        ("smoothing_sigma_px", 1e308),
+        ("normal_sigma_px", 1e6),
+        ("normal_sigma_px", 32.5),
     ],
 )
 def test_config_rejects_bad_values(field: str, value: object) -> None:

@@ -12,6 +12,7 @@ from planner_core import (
     CandidateBatch,
     Gripper,
     LevelEvent,
+    PartEvent,
     PlannerConfig,
     Reason,
     TraceObserver,
@@ -171,3 +172,32 @@ def test_clipped_part_raises_or_is_skipped() -> None:
     assert len(result.parts) == 1
     assert result.grasp is not None
     assert result.grasp.center[0] > 300
+
+
+class _Scribbler(TraceObserver):
+    """Writes into the arrays it is given (a buggy sink)."""
+
+    def __init__(self) -> None:
+        self.refused = 0
+
+    def on_part(self, event: PartEvent) -> None:
+        try:
+            event.encoded[:] = 0
+        except ValueError:
+            self.refused += 1
+
+    def on_candidates(self, batch: CandidateBatch) -> None:
+        try:
+            batch.scored.reason[:] = 0
+        except ValueError:
+            self.refused += 1
+
+
+def test_an_observer_cannot_change_the_plan_through_its_events() -> None:
+    """The boundary image of PartEvent was the planner's own, writable array: an observer
+    zeroing it changed the grasp."""
+    img = np.asarray(demo_scene("l_shape").image)
+    scribbler = _Scribbler()
+    result = plan_grasp(img, trace=scribbler)
+    assert strip_timing(result.to_dict()) == strip_timing(plan_grasp(img).to_dict())
+    assert scribbler.refused >= 2

@@ -84,3 +84,20 @@ def test_bad_inputs_exit_2_with_a_message(tmp_path: Path) -> None:
     proc = _run(str(clipped), "--finger-width", "-3")
     assert proc.returncode == 2
     assert "finger_width_px" in proc.stderr
+
+
+@pytest.mark.parametrize(
+    ("option", "target"),
+    [("--overlay", "afile/x.png"), ("--overlay", "out.xyz"), ("--rrd", "afile/x.rrd")],
+)
+def test_an_output_that_cannot_be_written_is_exit_2_with_a_message(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], option: str, target: str
+) -> None:
+    """A parent that is a file, or an extension OpenCV cannot write, raised a traceback."""
+    from service.plan_cli import main
+
+    image = tmp_path / "u.png"
+    cv2.imwrite(str(image), np.asarray(demo_scene("u_shape").image))
+    (tmp_path / "afile").write_text("")
+    assert main([str(image), option, str(tmp_path / target)]) == 2
+    assert f"grasp-plan: cannot write {tmp_path / target}" in capsys.readouterr().err

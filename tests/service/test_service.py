@@ -169,6 +169,9 @@ def test_every_error_code_from_real_bad_requests(tmp_path: Path) -> None:
                 client.plan("cam0", image=img, gripper={"max_opening_px": -1})
             with pytest.raises(BadRequest, match="unknown field"):
                 client.plan("cam0", image=img, config={"max_levels": 3})
+            # A blur no plan needs is refused, not planned for minutes (or crashed OpenCV).
+            with pytest.raises(BadRequest, match="smoothing_sigma_px"):
+                client.plan("cam0", image=img, config={"smoothing_sigma_px": 1e4})
             # unknown_camera, then frame_not_found
             with pytest.raises(UnknownCamera):
                 client.plan("nocam")
