@@ -18,7 +18,7 @@ topic                        schema (encoding)         content
                                                        (LINE_LOOP), the cost (text)
 ``/quadgrasp/request``       quadgrasp.PlanRequest     the :class:`PlanContext` (no pixels)
                              (json / jsonschema)
-``/quadgrasp/reply``         quadgrasp.PlanReply       ``bundle.reply``, else
+``/quadgrasp/reply``         quadgrasp.PlanReply       ``bundle.reply``, else (no error)
                              (json / jsonschema)       ``bundle.result.to_dict()``
 ``/quadgrasp/trace``         quadgrasp.TraceEvent      one message per trace event, ``kind`` one
                              (json / jsonschema)       of part / level / candidates / choice
@@ -580,7 +580,9 @@ class McapWriter:
     max_duration_s : float or None
         Rotate once a file has been open this long (wall clock, checked after each bundle).
     chunk_size : int
-        Uncompressed bytes per chunk; a chunk is written (and survives a crash) when it fills.
+        Uncompressed bytes per chunk at most (a larger message is a chunk of its own). Each
+        plan's chunk is finished when the plan is written: every written plan survives a
+        crash whole.
     compression : {"zstd", "lz4", "none"}
     include_encoded : bool
         Put each part's encoded boundary crop in its trace message (large); default only its
@@ -742,7 +744,9 @@ class McapWriter:
             for msg in trace_messages(bundle, include_encoded=self.include_encoded):
                 self._put(f, TOPIC_TRACE, _TRACE, _json(msg))
             reply = bundle.reply
-            if reply is None and bundle.result is not None:
+            if reply is None and bundle.result is not None and bundle.error is None:
+                # A bundle with a result and no reply (a local traced plan): its result is
+                # what would be answered. A refused plan's answer was its error alone.
                 reply = bundle.result.to_dict()
             if reply is not None:
                 self._put(f, TOPIC_REPLY, _REPLY, _json(reply))
@@ -756,7 +760,10 @@ class McapWriter:
                 )
                 self._put(f, TOPIC_LOG, Log, _stamped(log, t).SerializeToString(), t)
         finally:
-            f.stream.flush()  # every finished chunk to the OS: it survives a crash
+            # The bundle's chunk is finished here and goes to the OS with every earlier one:
+            # a crash loses at most the plan being written. (Left open, the chunk after a
+            # frame larger than chunk_size held its reply and trace until the next plan.)
+            f.mcap.flush()  # type: ignore[no-untyped-call]
         if self._due(f):
             self._finish()
 

@@ -342,6 +342,22 @@ def test_error_bundle_is_a_log_message(bundle: PlanBundle, tmp_path: Path) -> No
     assert len(topics["/quadgrasp/reply"]) == 1  # the error bundle has neither reply nor result
 
 
+def test_a_plan_refused_after_planning_records_its_error_not_a_reply(tmp_path: Path) -> None:
+    """part_not_found is decided after planning: the bundle has a result but the answer was
+    the error. The result used to be written on /quadgrasp/reply as if it had been sent."""
+    refused = make_bundle(frame_id=4)
+    assert refused.result is not None
+    refused.reply = None
+    refused.error = ("part_not_found", "no part at index 9; the frame has parts 0..0")
+    path = tmp_path / "refused.mcap"
+    write(path, [refused])
+    topics = by_topic(read(path))
+    assert "/quadgrasp/reply" not in topics
+    (log,) = topics["/quadgrasp/log"]
+    assert "part_not_found" in log.message
+    assert len(topics["/quadgrasp/trace"]) > 0  # what was planned is still in the trace
+
+
 def test_log_times(tmp_path: Path) -> None:
     bundles = [make_bundle(frame_id=i) for i in (5, 6)]
     path = tmp_path / "times.mcap"
@@ -516,10 +532,11 @@ def test_killed_writer_leaves_a_recoverable_file(tmp_path: Path) -> None:
     got = recover(path)
     topics = got.topics
     assert isinstance(got.error, McapError)  # no footer: the stream just ends
-    # Each 240x320 frame (77 kB) overflows the 64 kB chunk, so it closes a chunk at once: every
-    # frame is on disk, with the messages before it; only the last bundle's tail was in memory.
+    # Every written plan is on disk whole: its chunk is finished when the plan is written.
+    # (Before, each 240x320 frame (77 kB) closed a 64 kB chunk at once and the last plan's
+    # reply and trace waited in memory for the next plan: the crash lost them.)
     assert len(topics["/cam0/image"]) == 3
-    assert len(topics["/quadgrasp/reply"]) == 2
+    assert len(topics["/quadgrasp/reply"]) == 3
     assert len(topics["/quadgrasp/request"]) == 3
     decode = ProtobufDecoderFactory().decoder_for("protobuf", got.schemas["foxglove.RawImage"])
     assert decode is not None

@@ -40,7 +40,13 @@ def test_sessions_verify_and_match_their_golden_summary(session: Path) -> None:
         check=False,
     )
     assert out.returncode == 0, out.stdout + out.stderr
-    assert f"{golden['planned']} plans verified, 0 differ" in out.stdout
+    # Verified: every request that was planned, answered (a reply) or refused after planning
+    # (an error, with its frame), e.g. part_not_found.
+    verified = sum(
+        r["image_shape"] is not None and (r["reply"] is not None or r["error"] is not None)
+        for r in golden["requests"]
+    )
+    assert f"{verified} plans verified, 0 differ" in out.stdout
 
 
 def test_a_changed_reply_is_reported_with_a_diff(
