@@ -161,6 +161,10 @@ class ProcessSinkHub:
         self._wake = threading.Condition(self._lock)
         self._closed = False
         self.dropped = 0
+        # The recorder was found gone (a write failed); logged once, outside the lock (the
+        # log handler that records WARNING lines submits to this hub).
+        self._gone = False
+        self._gone_logged = False
         self._written = ctx.Value("q", 0)
         self._failures = ctx.Value("q", 0)
         self._proc = ctx.Process(
@@ -196,7 +200,15 @@ class ProcessSinkHub:
             self._flush_locked()
             if self._backlog and was_idle:
                 self._wake.notify()  # a backlog begins: the drain thread keeps an eye on it
-            return True
+            report = self._gone and not self._gone_logged
+            self._gone_logged |= report
+        if report:
+            _log.error(
+                "the recorder process is gone (exit code %s): plans are no longer recorded "
+                "(counted in recording.dropped) until the service restarts",
+                self._proc.exitcode,
+            )
+        return True
 
     def _admits_locked(self) -> bool:
         """Whether one more bundle may wait for the recorder; if not, it is counted dropped
@@ -217,6 +229,7 @@ class ProcessSinkHub:
             except OSError:  # the recorder is gone: what waits can never be written
                 self.dropped += len(self._backlog)
                 self._backlog.clear()
+                self._gone = True
                 return
             if n < len(head):
                 self._backlog[0] = head[n:]

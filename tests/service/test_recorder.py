@@ -4,9 +4,11 @@ makes the service drop (and count) bundles rather than wait, a failing writer is
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from planner_core import Gripper, plan_grasp
 from planner_core.scenes import demo_scene
@@ -114,3 +116,22 @@ def test_a_bundle_that_does_not_pickle_is_dropped_not_raised(tmp_path: Path) -> 
     assert hub.stats()["dropped"] == 1
     assert hub.stats()["written"] == 1
     assert [d["sequence"] for d in _lines(out)[:-1]] == [1]  # type: ignore[index]
+
+
+def test_a_dead_recorder_is_logged_once_and_its_plans_counted_dropped(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A recorder killed with -9 used to stop the recording silently."""
+    hub = ProcessSinkHub([WriterSpec(DIGEST, {"path": str(tmp_path / "dead.jsonl")})])
+    assert hub.submit(_bundle("ellipse", 0))
+    hub._proc.kill()
+    hub._proc.join(timeout=10)
+    bundle = _bundle("ellipse", 1)
+    with caplog.at_level(logging.ERROR, logger="service.sinks.process"):
+        for _ in range(3):
+            hub.submit(bundle)
+    hub.close()
+    gone = [r for r in caplog.records if "recorder process is gone" in r.getMessage()]
+    assert len(gone) == 1
+    assert "exit code -9" in gone[0].getMessage()
+    assert hub.stats()["dropped"] >= 3
