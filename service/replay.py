@@ -343,6 +343,14 @@ def to_rrd(path: Path, out: Path) -> int:
     return 0
 
 
+def _sent_gripper(req: dict[str, Any]) -> dict[str, float]:
+    """The gripper sizes as the recorded request gave them: in px, and those it gave in mm
+    instead of their px size (recorded apart, in ``gripper_mm``)."""
+    mm = dict(req.get("gripper_mm") or {})
+    replaced = {k.removesuffix("_mm") + "_px" for k in mm}
+    return {**{k: v for k, v in req["gripper"].items() if k not in replaced}, **mm}
+
+
 def republish(
     path: Path,
     *,
@@ -388,8 +396,8 @@ def republish(
                             reply = client.plan(
                                 camera,
                                 frame_id=int(req["frame_id"]),
-                                part=req.get("part"),
-                                gripper=req["gripper"],
+                                part=PartSelector.from_obj(req.get("part")),
+                                gripper=_sent_gripper(req),
                                 config=req["config"],
                             )
                             break

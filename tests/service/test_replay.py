@@ -17,7 +17,7 @@ from service.replay import main as replay_main
 from service.replay import read_plans, summary, verify
 from service.sinks.base import PlanContext, PlanRecorder
 from service.sinks.mcap_writer import McapWriter
-from tests.conftest import ServiceProcess, rrd_rows
+from tests.conftest import ServiceProcess, rrd_rows, start_service_in
 
 RECORDINGS = Path(__file__).resolve().parents[2] / "recordings"
 SESSIONS = sorted(RECORDINGS.glob("*.mcap"))
@@ -195,3 +195,44 @@ def test_a_file_cut_anywhere_reads_without_a_traceback(
         assert json.loads(captured.out)["plans"] == summary(RECORDINGS / "tray.mcap")["plans"]
     else:
         assert code in (0, 2)
+
+
+def test_republish_a_calibrated_session_with_selectors_and_a_gripper_in_mm(
+    tmp_path: Path,
+) -> None:
+    """cell.mcap asks for parts by table point and region, with a gripper in mm. Republished,
+    3 of its 4 queries failed: the recorded part selector was sent as a dict, and the mm
+    gripper was dropped. Now each is answered as recorded, the refused one refused again."""
+    (first, *_) = list(read_plans(RECORDINGS / "cell.mcap"))
+    camera, calibration = first.request["camera"], first.request["calibration"]
+    toml = tmp_path / "svc.toml"
+    toml.write_text(
+        f"[cameras.{camera}]\n"
+        + "".join(f"{k} = {json.dumps(v)}\n" for k, v in calibration.items())
+    )
+    svc = start_service_in(tmp_path, "--config", str(toml))
+    try:
+        out = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "service.replay",
+                str(RECORDINGS / "cell.mcap"),
+                "--republish",
+                "--connect",
+                svc.endpoint,
+                "--speed",
+                "50",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            check=False,
+        )
+    finally:
+        assert svc.stop() == 0, svc.log()
+    golden = json.loads((RECORDINGS / "cell.summary.json").read_text())
+    assert f"{golden['planned']} queries answered, {golden['errors']} failed" in out.stdout, (
+        out.stdout + out.stderr
+    )
+    assert "part_not_found" in out.stdout
