@@ -185,17 +185,46 @@ def replan(plan: RecordedPlan, *, trace: PlanRecorder | None = None) -> dict[str
     )
 
 
+# Differences listed per request at most (the rest are counted).
+_MAX_DIFFERENCES = 12
+
+
 def differences(recorded: dict[str, Any], new: dict[str, Any]) -> list[str]:
-    """Readable differences between two replies' planner parts, timing aside."""
-    out = []
+    """Readable differences between two replies' planner parts, timing aside: one line per
+    differing value, by its path (``parts[3].grasp.level: recorded 3, replayed 4``)."""
+    found: list[tuple[str, Any, Any]] = []
     for key in COMPARED_KEYS:
-        a, b = strip_timing(recorded.get(key)), strip_timing(new.get(key))
-        if a != b:
-            out.append(
-                f"  {key}: recorded {json.dumps(a)[:300]}\n  {' ' * len(key)}  replayed "
-                f"{json.dumps(b)[:300]}"
-            )
+        _diff(key, strip_timing(recorded.get(key)), strip_timing(new.get(key)), found)
+    out = [
+        f"  {path}: recorded {_short(a)}, replayed {_short(b)}"
+        for path, a, b in found[:_MAX_DIFFERENCES]
+    ]
+    if len(found) > _MAX_DIFFERENCES:
+        out.append(f"  ... and {len(found) - _MAX_DIFFERENCES} more differences")
     return out
+
+
+_ABSENT = object()
+
+
+def _diff(path: str, a: Any, b: Any, found: list[tuple[str, Any, Any]]) -> None:
+    """Append the differing leaves of two JSON values (path, a, b) to ``found``."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in [*a, *(k for k in b if k not in a)]:
+            _diff(f"{path}.{k}", a.get(k, _ABSENT), b.get(k, _ABSENT), found)
+    elif isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _diff(f"{path}[{i}]", x, y, found)
+    elif a != b or type(a) is not type(b):
+        found.append((path, a, b))
+
+
+def _short(value: Any) -> str:
+    """A value as JSON, cut to stay readable (a list of another length, a whole part)."""
+    if value is _ABSENT:
+        return "(absent)"
+    text = json.dumps(value)
+    return text if len(text) <= 120 else f"{text[:117]}..."
 
 
 def _progress(i: int, label: str) -> None:

@@ -55,11 +55,13 @@ def test_a_changed_reply_is_reported_with_a_diff(
     img = np.ascontiguousarray(demo_scene("ellipse").image)
     path = tmp_path / "tampered.mcap"
     writer = McapWriter(path)
-    for i, cost_shift in enumerate((0.0, 0.01)):
+    for i, cost_shift in enumerate((0.0, 0.01, 0.0)):
         rec = PlanRecorder(PlanContext("cam0", i, 0, img, Gripper(), request_id=f"r{i}"))
         result = plan_grasp(img, trace=rec)
         reply = result.to_dict()
         reply["grasp"]["cost"] += cost_shift
+        if i == 2:  # deep inside: cut off from view when a whole key was printed
+            reply["parts"][-1]["levels"][-1]["candidates"] += 1
         rec.bundle.reply = reply
         writer.write(rec.bundle)
     writer.close()
@@ -67,8 +69,14 @@ def test_a_changed_reply_is_reported_with_a_diff(
     out = capsys.readouterr().out
     assert "request r1" in out
     assert "request r0" not in out
-    assert "grasp: recorded" in out
-    assert "1 differ" in out
+    want = result.to_dict()
+    cost = want["grasp"]["cost"]
+    assert f"grasp.cost: recorded {json.dumps(cost + 0.01)}, replayed {json.dumps(cost)}" in out
+    n = want["parts"][-1]["levels"][-1]["candidates"]
+    last = len(want["parts"]) - 1
+    level = len(want["parts"][-1]["levels"]) - 1
+    assert f"parts[{last}].levels[{level}].candidates: recorded {n + 1}, replayed {n}" in out
+    assert "2 differ" in out
 
 
 def test_a_session_cut_short_is_read_to_its_last_chunk(tmp_path: Path) -> None:
