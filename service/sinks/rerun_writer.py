@@ -1,6 +1,8 @@
 """Every plan to Rerun: the camera image, each quadtree level, every candidate, the choice.
 
-Entities (image pixel coordinates throughout, under ``camera/``):
+Entities (image pixel coordinates throughout, under ``camera/``). Rerun puts the top-left
+pixel's centre at (0.5, 0.5) and the planner at (0, 0): every point and box is logged +0.5 px
+(:func:`_in_viewer`), so the overlays land on the pixels they name, as in the MCAP overlays.
 
 - ``camera/image``: the frame; ``camera/boundary``: the paper's encoded boundary image of the
   parts (0 background, 255 interior, 1..254 normal orientation).
@@ -86,6 +88,12 @@ def _annotations() -> rr.AnnotationContext:
 # Colours packed 0xRRGGBBAA: the kept windows; a grasp's axis and its two fingers.
 _WINDOW_RGBA = np.array([0x4682FFFF], np.uint32)
 _GRASP_RGBA = np.array([0x3CFF3CFF, 0x00A0FFFF, 0x00A0FFFF], np.uint32)
+
+
+def _in_viewer(xy: NDArray[np.float64]) -> NDArray[np.float32]:
+    """Planner coordinates (pixel centres at integers) as Rerun's (centres at +0.5), in the
+    float32 Rerun stores: any array of x, y values (points, XYXY boxes, strips)."""
+    return (np.asarray(xy, np.float64) + 0.5).astype(np.float32)
 
 
 def _cost_colours(cost: NDArray[np.float64]) -> NDArray[np.uint32]:
@@ -217,7 +225,9 @@ class RerunWriter:
             boxes = np.concatenate([e.windows_xyxy for e in events]) if events else np.zeros((0, 4))
             rec.log(
                 f"camera/windows/level_{level}",
-                rr.Boxes2D(array=boxes, array_format=rr.Box2DFormat.XYXY, colors=_WINDOW_RGBA),
+                rr.Boxes2D(
+                    array=_in_viewer(boxes), array_format=rr.Box2DFormat.XYXY, colors=_WINDOW_RGBA
+                ),
             )
             if batches:
                 p1 = np.concatenate([b.p1 for b in batches])
@@ -229,13 +239,13 @@ class RerunWriter:
                 colours = _cost_colours(cost)
                 rec.log(
                     f"camera/candidates/level_{level}",
-                    rr.Points2D(p1, colors=colours, class_ids=reason, radii=2.0),
+                    rr.Points2D(_in_viewer(p1), colors=colours, class_ids=reason, radii=2.0),
                 )
                 ok = np.isfinite(p2).all(axis=1)
                 strips = np.stack([p1[ok], p2[ok]], axis=1)
                 rec.log(
                     f"camera/pairs/level_{level}",
-                    rr.LineStrips2D(strips, colors=colours[ok], radii=0.5),
+                    rr.LineStrips2D(_in_viewer(strips), colors=colours[ok], radii=0.5),
                 )
             rec.log(f"timing/level_{level}", rr.Scalars(sum(e.time_ms for e in events)))
         if bundle.result is not None:
@@ -266,7 +276,7 @@ class RerunWriter:
             rec.log(
                 "camera/grasp",
                 rr.LineStrips2D(
-                    strips,
+                    [_in_viewer(strip) for strip in strips],
                     colors=np.tile(_GRASP_RGBA, len(strips) // 3),
                     labels=labels,
                     radii=1.0,

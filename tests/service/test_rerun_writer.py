@@ -191,3 +191,23 @@ def test_recordings_survive_a_killed_service(tmp_path: Path) -> None:
     assert summary is not None
     assert len(list(read_plans(mcap))) == 3
     assert rrd_rows(rrd)["/camera/image"] == 3
+
+
+def test_overlays_sit_on_the_pixels_they_name(tmp_path: Path) -> None:
+    """Rerun puts the top-left pixel's centre at (0.5, 0.5), the planner at (0, 0): the
+    candidates were drawn half a pixel up and left of their contacts."""
+    img = np.ascontiguousarray(demo_scene("ellipse").image)
+    rec = PlanRecorder(PlanContext("cam0", 0, 0, img, Gripper()))
+    plan_grasp(img, trace=rec)
+    path = tmp_path / "px.rrd"
+    writer = RerunWriter(path)
+    writer.write(rec.bundle)
+    writer.close()
+    logged = []
+    for chunk in rerun_chunk.RrdReader(path).store().stream():
+        if str(chunk.entity_path) == "/camera/candidates/level_1":
+            batch = chunk.to_record_batch()
+            column = batch.column(batch.schema.get_field_index("Points2D:positions"))
+            logged += [p for row in column.to_pylist() for p in row]
+    want = next(b for b in rec.bundle.candidates if b.level == 1).p1
+    np.testing.assert_allclose(np.array(logged), want + 0.5, atol=1e-4)
