@@ -28,6 +28,7 @@ from planner_core.result import strip_timing
 from planner_core.scenes import Scene, make_part, render_scene
 from service.calibration import TableMapping
 from service.process import start_service, wait_for_frames
+from service.sinks.open import session_files
 from service.summary import summarize
 from service.table import GripperSpec, describe_in_table
 
@@ -58,6 +59,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     rrd = (args.out / "session.rrd").resolve()
     mcap = (args.out / "session.mcap").resolve()
+    # The demo's own session of a previous run is replaced (a service would keep it).
+    for old in (*session_files(rrd), *session_files(mcap)):
+        old.unlink()
     # The demo camera is calibrated (as grasp-calibrate would write it): replies carry the
     # grasps in table mm too.
     toml = (args.out / "demo-service.toml").resolve()

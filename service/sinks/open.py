@@ -2,8 +2,15 @@
 
 from __future__ import annotations
 
+import glob
+import logging
+import time
+from pathlib import Path
+
 from service.config import ServiceConfig
 from service.sinks.process import ProcessSinkHub, WriterSpec
+
+_log = logging.getLogger("service.sinks")
 
 # Small MCAP chunks: a crash loses at most the plan or two in the last, unfinished chunk.
 MCAP_CHUNK_BYTES = 256 * 1024
@@ -35,9 +42,43 @@ def writer_specs(config: ServiceConfig) -> list[WriterSpec]:
     return specs
 
 
+def session_files(path: Path) -> list[Path]:
+    """The files of the recording at ``path``: itself, then its rotated ``name-0001.ext``,
+    ``name-0002.ext``, ... (those that exist)."""
+    stem = glob.escape(path.stem)
+    rotated = sorted(path.parent.glob(f"{stem}-[0-9][0-9][0-9][0-9]{glob.escape(path.suffix)}"))
+    return [p for p in [path, *rotated] if p.exists()]
+
+
+def keep_previous(path: Path) -> list[Path]:
+    """Move the recording a previous run left at ``path`` (with its rotated files) aside, to
+    ``name.<its time>.ext`` (``name.<its time>-0001.ext``, ...): a restarted service must not
+    overwrite the session before it, often the one that shows why it stopped. The new names.
+    """
+    files = session_files(path)
+    if not files:
+        return []
+    stamp = time.strftime("%Y%m%dT%H%M%S", time.localtime(files[0].stat().st_mtime))
+    base, n = f"{path.stem}.{stamp}", 1
+    while any(f.with_name(f.name.replace(path.stem, base, 1)).exists() for f in files):
+        n += 1
+        base = f"{path.stem}.{stamp}.{n}"
+    moved = []
+    for f in files:
+        target = f.with_name(f.name.replace(path.stem, base, 1))
+        f.rename(target)
+        moved.append(target)
+    _log.warning("the previous recording at %s was kept as %s", path, moved[0].name)
+    return moved
+
+
 def open_sinks(config: ServiceConfig) -> ProcessSinkHub | None:
-    """A recorder process over the configured writers; None if none is configured."""
+    """A recorder process over the configured writers; None if none is configured. A
+    recording a previous run left at a configured path is kept (:func:`keep_previous`)."""
     specs = writer_specs(config)
     if not specs:
         return None
+    for target in (config.rrd, config.mcap):
+        if target is not None:
+            keep_previous(Path(target))
     return ProcessSinkHub(specs, queue_depth=config.record_queue_depth)

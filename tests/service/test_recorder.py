@@ -135,3 +135,30 @@ def test_a_dead_recorder_is_logged_once_and_its_plans_counted_dropped(
     assert len(gone) == 1
     assert "exit code -9" in gone[0].getMessage()
     assert hub.stats()["dropped"] >= 3
+
+
+def test_a_restarted_service_keeps_the_previous_recording(tmp_path: Path) -> None:
+    """The writers open their files "wb": a service restarted after a crash overwrote the
+    recording of that crash (and left the old rotated files beside the new ones)."""
+    from service.config import ServiceConfig
+    from service.sinks.open import open_sinks, session_files
+
+    mcap = tmp_path / "rec" / "cell.mcap"
+    mcap.parent.mkdir()
+    old = {mcap: b"first run", mcap.with_name("cell-0001.mcap"): b"first run, rotated"}
+    for path, data in old.items():
+        path.write_bytes(data)
+    (tmp_path / "rec" / "cellar.mcap").write_bytes(b"another recording")
+    hub = open_sinks(ServiceConfig(mcap=str(mcap)))
+    assert hub is not None
+    hub.submit(_bundle("ellipse", 0))
+    hub.close()
+    kept = {
+        "rotated" if p.name.endswith("-0001.mcap") else "first": p.read_bytes()
+        for p in mcap.parent.iterdir()
+        if p.name.startswith("cell.")
+    }
+    assert kept == {"first": b"first run", "rotated": b"first run, rotated"}
+    assert (tmp_path / "rec" / "cellar.mcap").read_bytes() == b"another recording"
+    assert session_files(mcap) == [mcap]  # the new session, from the start
+    assert mcap.read_bytes()[:8] == b"\x89MCAP0\r\n"
