@@ -79,14 +79,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def read_image(path: Path) -> NDArray[np.uint8] | None:
-    """An image file as uint8 grey or BGR (alpha dropped, 16-bit scaled); None if unreadable."""
+    """An image file as uint8 grey or BGR (alpha dropped, 16-bit scaled); None if unreadable.
+
+    16-bit images keep their levels (the top 8 bits, as a camera's 8-bit output would): a
+    min-max stretch would turn noise 2 levels deep into full contrast, and min_contrast with
+    it. Float images (no fixed range) are stretched from their minimum to their maximum.
+    """
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
         return None
     if image.ndim == 3 and image.shape[2] == 4:
         image = cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
-    if image.dtype != np.uint8:
-        # 16-bit PNGs and the like: scale to 8 bits rather than refuse.
+    if image.dtype == np.uint16:
+        image = np.right_shift(image, 8).astype(np.uint8)
+    elif image.dtype != np.uint8:
         image = cv2.normalize(image, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
     return cast(NDArray[np.uint8], image)
 
