@@ -339,7 +339,8 @@ def to_rrd(path: Path, out: Path) -> int:
                 gripper=gripper.px,
                 request_id=req.get("request_id"),
                 service_id=req.get("service_id"),
-                sequence=i,
+                # The recorded query number (a rotated file's first plan is not query 0).
+                sequence=int(req.get("sequence", i)),
                 config=config,
                 part=req.get("part"),
                 gripper_mm=dict(gripper.mm),

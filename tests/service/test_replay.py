@@ -244,3 +244,26 @@ def test_republish_a_calibrated_session_with_selectors_and_a_gripper_in_mm(
         out.stdout + out.stderr
     )
     assert "part_not_found" in out.stdout
+
+
+def test_rrd_conversion_keeps_the_recorded_query_numbers(tmp_path: Path) -> None:
+    """The query timeline took the plan's place in the file (0, 1, ...): wrong for a rotated
+    file, whose first plan is not the service's query 0."""
+    rerun_chunk = pytest.importorskip("rerun.chunk")
+    img = np.ascontiguousarray(demo_scene("ellipse").image)
+    path = tmp_path / "later.mcap"
+    writer = McapWriter(path)
+    for seq in (7, 8):
+        ctx = PlanContext("cam0", seq, 0, img, Gripper(), request_id=f"r{seq}", sequence=seq)
+        rec = PlanRecorder(ctx)
+        rec.bundle.reply = plan_grasp(img, trace=rec).to_dict()
+        writer.write(rec.bundle)
+    writer.close()
+    out = tmp_path / "later.rrd"
+    assert replay_main([str(path), "--rrd", str(out)]) == 0
+    queries = []
+    for chunk in rerun_chunk.RrdReader(out).store().stream():
+        if str(chunk.entity_path) == "/log":
+            batch = chunk.to_record_batch()
+            queries += batch.column(batch.schema.get_field_index("query")).to_pylist()
+    assert queries == [7, 8]
