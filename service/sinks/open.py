@@ -12,7 +12,8 @@ from service.sinks.process import ProcessSinkHub, WriterSpec
 
 _log = logging.getLogger("service.sinks")
 
-# Small MCAP chunks: a crash loses at most the plan or two in the last, unfinished chunk.
+# MCAP chunks at most this large (each plan's chunk is also finished as the plan is written,
+# so a crash loses at most that plan): a reader needs no more memory than one chunk.
 MCAP_CHUNK_BYTES = 256 * 1024
 
 
