@@ -156,7 +156,7 @@ def test_a_restarted_service_keeps_the_previous_recording(tmp_path: Path) -> Non
     kept = {
         "rotated" if p.name.endswith("-0001.mcap") else "first": p.read_bytes()
         for p in mcap.parent.iterdir()
-        if p.name.startswith("cell.")
+        if p.name.startswith("cell.") and p != mcap  # cell.<time>.mcap, cell.<time>-0001.mcap
     }
     assert kept == {"first": b"first run", "rotated": b"first run, rotated"}
     assert (tmp_path / "rec" / "cellar.mcap").read_bytes() == b"another recording"
