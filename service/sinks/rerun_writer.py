@@ -133,6 +133,9 @@ class RerunWriter:
         self.max_bytes = max_bytes
         self.files: list[Path] = []
         self._bytes_in_file = 0
+        # The level entities the last plan drew on: what a plan that draws fewer must clear
+        # (the viewer shows an entity's latest value, an older plan's windows included).
+        self._drawn: set[str] = set()
         self._rec = rr.RecordingStream(APPLICATION_ID)
         if connect_url is not None:
             self._rec.connect_grpc(connect_url, default_blueprint=blueprint())
@@ -208,6 +211,8 @@ class RerunWriter:
                 crop = part.encoded[y0 - oy : y1 - oy, x0 - ox : x1 - ox]
                 boundary[y0:y1, x0:x1] = np.maximum(boundary[y0:y1, x0:x1], crop)
             rec.log("camera/boundary", rr.Image(boundary))
+        else:  # no part: the previous plan's boundary image must not stay over this frame
+            rec.log("camera/boundary", rr.Clear(recursive=False))
         self._log_levels(bundle)
         self._log_choice(bundle)
         self._rotate_if_large(bundle)
@@ -215,6 +220,7 @@ class RerunWriter:
     def _log_levels(self, bundle: PlanBundle) -> None:
         """Windows, candidates and timings of every level (on the ``level`` timeline)."""
         rec = self._rec
+        drawn: set[str] = set()
         by_level: dict[int, list[int]] = {}
         for i, ev in enumerate(bundle.levels):
             by_level.setdefault(ev.level, []).append(i)
@@ -229,6 +235,7 @@ class RerunWriter:
                     array=_in_viewer(boxes), array_format=rr.Box2DFormat.XYXY, colors=_WINDOW_RGBA
                 ),
             )
+            drawn.add(f"camera/windows/level_{level}")
             if batches:
                 p1 = np.concatenate([b.p1 for b in batches])
                 p2 = np.concatenate([b.p2 for b in batches])
@@ -247,7 +254,14 @@ class RerunWriter:
                     f"camera/pairs/level_{level}",
                     rr.LineStrips2D(_in_viewer(strips), colors=colours[ok], radii=0.5),
                 )
+                drawn |= {f"camera/candidates/level_{level}", f"camera/pairs/level_{level}"}
             rec.log(f"timing/level_{level}", rr.Scalars(sum(e.time_ms for e in events)))
+        # What the last plan drew and this one did not (deeper levels, a level without
+        # candidates): cleared at this plan's time, so that it shows over no other frame.
+        self._at_plan_time(bundle)
+        for entity in sorted(self._drawn - drawn):
+            rec.log(entity, rr.Clear(recursive=False))
+        self._drawn = drawn
         if bundle.result is not None:
             rec.log("timing/total", rr.Scalars(bundle.result.timing.total_ms))
 

@@ -50,10 +50,14 @@ def test_every_level_and_candidate_is_recorded(tmp_path: Path) -> None:
     # One row per level per plan for windows, candidates and pairs: entity paths per level.
     levels = collections.Counter(ev.level for b in bundles for ev in b.levels)
     assert set(levels) == {1, 2, 3, 4, 5}
+    # The second plan stops earlier: it clears the deeper levels the first drew (one row).
+    cleared = {ev.level for ev in bundles[0].levels} - {ev.level for ev in bundles[1].levels}
+    assert cleared
     for level, n in levels.items():
-        assert rows[f"/camera/windows/level_{level}"] == n
-        assert rows[f"/camera/candidates/level_{level}"] == n
-        assert rows[f"/camera/pairs/level_{level}"] == n
+        drawn = n + (level in cleared)
+        assert rows[f"/camera/windows/level_{level}"] == drawn
+        assert rows[f"/camera/candidates/level_{level}"] == drawn
+        assert rows[f"/camera/pairs/level_{level}"] == drawn
         assert rows[f"/timing/level_{level}"] == n
     assert rows["/timing/total"] == 2
     assert rows["/camera/grasp"] == 2
@@ -63,6 +67,8 @@ def test_every_level_and_candidate_is_recorded(tmp_path: Path) -> None:
     for chunk in rerun_chunk.RrdReader(path).store().stream():
         if str(chunk.entity_path).startswith("/camera/candidates/"):
             batch = chunk.to_record_batch()
+            if "Points2D:positions" not in batch.schema.names:  # a Clear
+                continue
             column = batch.column(batch.schema.get_field_index("Points2D:positions"))
             points += sum(len(v) for v in column.to_pylist())
     assert points == sum(len(c) for b in bundles for c in b.candidates)
@@ -211,3 +217,31 @@ def test_overlays_sit_on_the_pixels_they_name(tmp_path: Path) -> None:
             logged += [p for row in column.to_pylist() for p in row]
     want = next(b for b in rec.bundle.candidates if b.level == 1).p1
     np.testing.assert_allclose(np.array(logged), want + 0.5, atol=1e-4)
+
+
+def test_a_plan_with_fewer_levels_clears_the_deeper_ones(tmp_path: Path) -> None:
+    """The viewer shows each entity's latest value: a plan stopping at level 1 after one that
+    went to level 4 showed the older plan's level 2-4 windows and candidates over its frame.
+    They are cleared at the new plan's time now (and a frame without parts clears the
+    boundary image)."""
+    path = tmp_path / "fewer.rrd"
+    writer = RerunWriter(path)
+    levels = []
+    for i, name in enumerate(["merged_ellipses", "rectangle"]):
+        img = np.ascontiguousarray(demo_scene(name).image)
+        rec = PlanRecorder(PlanContext("cam0", i, 10**9 * (i + 1), img, Gripper(), sequence=i))
+        levels.append([lv.level for lv in plan_grasp(img, trace=rec).levels])
+        writer.write(rec.bundle)
+    writer.close()
+    assert levels == [[1, 2, 3, 4], [1]]
+    cleared: dict[str, list[int]] = collections.defaultdict(list)
+    for chunk in rerun_chunk.RrdReader(path).store().stream():
+        batch = chunk.to_record_batch()
+        if "Clear:is_recursive" in batch.schema.names:
+            queries = batch.column(batch.schema.get_field_index("query")).to_pylist()
+            cleared[str(chunk.entity_path)] += queries
+    deeper = {
+        f"/camera/{e}/level_{lv}" for e in ("windows", "candidates", "pairs") for lv in (2, 3, 4)
+    }
+    assert {e for e, q in cleared.items() if q == [1]} >= deeper
+    assert not any(e.endswith("level_1") for e in cleared)
