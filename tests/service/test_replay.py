@@ -107,10 +107,9 @@ def test_conversion_to_rerun(tmp_path: Path) -> None:
     assert rows["/camera/image"] == sum(r["image_shape"] is not None for r in golden["requests"])
 
 
-def test_republish_to_a_live_service(service: ServiceProcess, tmp_path: Path) -> None:
-    session = tmp_path / "shapes.mcap"
-    shutil.copy(RECORDINGS / "shapes.mcap", session)
-    out = subprocess.run(
+def _republish(session: Path, endpoint: str) -> subprocess.CompletedProcess[str]:
+    """``grasp-replay SESSION --republish`` to ``endpoint``, 50x the recorded pace."""
+    return subprocess.run(
         [
             sys.executable,
             "-m",
@@ -118,7 +117,7 @@ def test_republish_to_a_live_service(service: ServiceProcess, tmp_path: Path) ->
             str(session),
             "--republish",
             "--connect",
-            service.endpoint,
+            endpoint,
             "--speed",
             "50",
         ],
@@ -127,6 +126,12 @@ def test_republish_to_a_live_service(service: ServiceProcess, tmp_path: Path) ->
         timeout=300,
         check=False,
     )
+
+
+def test_republish_to_a_live_service(service: ServiceProcess, tmp_path: Path) -> None:
+    session = tmp_path / "shapes.mcap"
+    shutil.copy(RECORDINGS / "shapes.mcap", session)
+    out = _republish(session, service.endpoint)
     assert out.returncode == 0, out.stdout + out.stderr
     golden = json.loads((RECORDINGS / "shapes.summary.json").read_text())
     assert f"{golden['planned']} queries answered, 0 failed" in out.stdout
@@ -220,23 +225,7 @@ def test_republish_a_calibrated_session_with_selectors_and_a_gripper_in_mm(
     )
     svc = start_service_in(tmp_path, "--config", str(toml))
     try:
-        out = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "service.replay",
-                str(RECORDINGS / "cell.mcap"),
-                "--republish",
-                "--connect",
-                svc.endpoint,
-                "--speed",
-                "50",
-            ],
-            capture_output=True,
-            text=True,
-            timeout=300,
-            check=False,
-        )
+        out = _republish(RECORDINGS / "cell.mcap", svc.endpoint)
     finally:
         assert svc.stop() == 0, svc.log()
     golden = json.loads((RECORDINGS / "cell.summary.json").read_text())
