@@ -2,13 +2,18 @@
 
 Both are frozen dataclasses checked in ``__post_init__``; an invalid field raises
 :class:`~planner_core.errors.InvalidConfigError` naming the field, the value and the rule.
+numpy scalars (``np.int64``, ``np.float32``, ``np.bool_``) are checked like Python values and
+stored as them.
 """
 
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal, get_args
+
+import numpy as np
 
 from planner_core.errors import InvalidConfigError
 
@@ -34,9 +39,30 @@ def _require(owner: str, name: str, value: object, ok: bool, requirement: str) -
         raise InvalidConfigError(owner, name, value, requirement)
 
 
+def _is_bool(value: object) -> bool:
+    """True for Python and numpy booleans."""
+    return isinstance(value, bool | np.bool_)
+
+
 def _is_real(value: object) -> bool:
-    """True for int/float values that are not bool."""
-    return isinstance(value, int | float) and not isinstance(value, bool)
+    """True for real numbers that are not booleans (Python or numpy: a value computed with
+    numpy, e.g. ``np.float32`` or ``np.int64``, is as good as a Python one)."""
+    return isinstance(value, numbers.Real) and not _is_bool(value)
+
+
+def _plain(obj: object, name: str, value: object) -> None:
+    """Store a numpy scalar field as its Python value (int, float or bool), so that the
+    config compares, hashes and serialises (JSON) like one built from Python values."""
+    if type(value) in (int, float, bool):
+        return
+    if _is_bool(value):
+        plain: object = bool(value)
+    elif isinstance(value, numbers.Integral):
+        plain = int(value)
+    else:
+        assert isinstance(value, numbers.Real)
+        plain = float(value)
+    object.__setattr__(obj, name, plain)
 
 
 def _finite(
@@ -45,22 +71,27 @@ def _finite(
     """Check a float field is a finite real number, >= 0 (> 0 if ``positive``) and at most
     ``at_most``."""
     _require(owner, name, value, _is_real(value), "must be a real number")
-    assert isinstance(value, int | float)
-    _require(owner, name, value, math.isfinite(value), "must be finite")
+    assert isinstance(value, numbers.Real)
+    number = float(value)
+    _require(owner, name, value, math.isfinite(number), "must be finite")
     if positive:
-        _require(owner, name, value, value > 0, "must be > 0")
+        _require(owner, name, value, number > 0, "must be > 0")
     else:
-        _require(owner, name, value, value >= 0, "must be >= 0")
-    _require(owner, name, value, value <= at_most, f"must be at most {at_most:g}")
+        _require(owner, name, value, number >= 0, "must be >= 0")
+    _require(owner, name, value, number <= at_most, f"must be at most {at_most:g}")
 
 
 def _integer(owner: str, name: str, value: object, lo: int, hi: int) -> None:
     """Check an int field lies in [lo, hi]."""
     _require(
-        owner, name, value, isinstance(value, int) and not isinstance(value, bool), "must be an int"
+        owner,
+        name,
+        value,
+        isinstance(value, numbers.Integral) and not _is_bool(value),
+        "must be an int",
     )
-    assert isinstance(value, int)
-    _require(owner, name, value, lo <= value <= hi, f"must be in [{lo}, {hi}]")
+    assert isinstance(value, numbers.Integral)
+    _require(owner, name, value, lo <= int(value) <= hi, f"must be in [{lo}, {hi}]")
 
 
 class _FromDict:
@@ -121,6 +152,8 @@ class Gripper(_FromDict):
         ):
             value = getattr(self, name)
             _require("Gripper", name, value, value <= top, f"must be <= {top:g}")
+        for f in fields(self):
+            _plain(self, f.name, getattr(self, f.name))
 
 
 @dataclass(frozen=True)
@@ -223,7 +256,7 @@ class PlannerConfig(_FromDict):
             owner,
             "early_stop",
             self.early_stop,
-            isinstance(self.early_stop, bool),
+            _is_bool(self.early_stop),
             "must be a bool",
         )
         _require(
@@ -253,3 +286,7 @@ class PlannerConfig(_FromDict):
             f"must be one of {get_args(ClippedPartPolicy)}",
         )
         _integer(owner, "top_k", self.top_k, 1, MAX_TOP_K)
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not isinstance(value, str):
+                _plain(self, f.name, value)

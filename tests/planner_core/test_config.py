@@ -18,6 +18,7 @@ from planner_core import (
     plan_grasp,
 )
 from planner_core.config import MAX_FINGER_PX, MAX_OPENING_PX
+from planner_core.result import strip_timing
 
 SCHEMAS = Path(__file__).resolve().parents[2] / "docs" / "schemas"
 
@@ -87,11 +88,45 @@ def test_gripper_maximums_are_allowed_and_match_the_request_schema() -> None:
         ("smoothing_sigma_px", 1e308),
         ("normal_sigma_px", 1e6),
         ("normal_sigma_px", 32.5),
+        # numpy scalars are checked like Python ones.
+        ("max_level", np.float64(3.0)),
+        ("max_level", np.bool_(True)),
+        ("accept_cost", np.bool_(True)),
+        ("accept_cost", np.float32("nan")),
+        ("top_k", np.int64(33)),
     ],
 )
 def test_config_rejects_bad_values(field: str, value: object) -> None:
     with pytest.raises(InvalidConfigError, match=field):
         PlannerConfig(**{field: value})  # type: ignore[arg-type]
+
+
+def test_numpy_scalars_are_taken_as_python_values() -> None:
+    # Values computed with numpy (an opening from a calibration, a level from an array) work,
+    # and are stored as Python values: the config equals one built from those, and its dict
+    # serialises to JSON.
+    config = PlannerConfig(
+        max_level=np.int64(3), accept_cost=np.float32(0.5), early_stop=np.bool_(False)
+    )
+    assert config == PlannerConfig(max_level=3, accept_cost=0.5, early_stop=False)
+    assert [type(v) for v in (config.max_level, config.accept_cost, config.early_stop)] == [
+        int,
+        float,
+        bool,
+    ]
+    gripper = Gripper(max_opening_px=np.float32(150.0), finger_width_px=np.int32(20))
+    assert gripper == Gripper(max_opening_px=150.0, finger_width_px=20)
+    assert type(gripper.finger_width_px) is int
+    json.dumps([config.to_dict(), gripper.to_dict()])
+    img = np.full((120, 160), 40, np.uint8)
+    img[40:80, 50:110] = 200
+    a = plan_grasp(img, gripper=gripper, config=config).to_dict()
+    b = plan_grasp(
+        img,
+        gripper=Gripper(max_opening_px=150.0, finger_width_px=20),
+        config=PlannerConfig(max_level=3, accept_cost=0.5, early_stop=False),
+    ).to_dict()
+    assert strip_timing(a) == strip_timing(b)
 
 
 def test_from_dict_refuses_unknown_fields() -> None:
