@@ -1,21 +1,26 @@
 """Every plan to Rerun: the camera image, each quadtree level, every candidate, the choice.
 
-Entities (image pixel coordinates throughout, under ``camera/``). Rerun puts the top-left
-pixel's centre at (0.5, 0.5) and the planner at (0, 0): every point and box is logged +0.5 px
-(:func:`_in_viewer`), so the overlays land on the pixels they name, as in the MCAP overlays.
+Entities (image pixel coordinates throughout), each camera's under ``camera/{name}/``, so
+that two cameras never draw over each other (their frame ids may well be the same). Rerun puts
+the top-left pixel's centre at (0.5, 0.5) and the planner at (0, 0): every point and box is
+logged +0.5 px (:func:`_in_viewer`), so the overlays land on the pixels they name, as in the
+MCAP overlays.
 
-- ``camera/image``: the frame; ``camera/boundary``: the paper's encoded boundary image of the
-  parts (0 background, 255 interior, 1..254 normal orientation).
-- ``camera/windows/level_{L}``: the kept quadtree windows of level L (Boxes2D).
-- ``camera/candidates/level_{L}``: every candidate's first contact (Points2D, coloured by
-  cost; class id = :class:`planner_core.Reason`, whose name the viewer shows).
-- ``camera/pairs/level_{L}``: each candidate's contact pair (LineStrips2D).
-- ``camera/grasp``: the chosen grasp of every part: its axis and both finger rectangles,
-  labelled with the part, its cost and level.
+- ``camera/{name}/image``: the frame; ``camera/{name}/boundary``: the paper's encoded boundary
+  image of the parts (0 background, 255 interior, 1..254 normal orientation).
+- ``camera/{name}/windows/level_{L}``: the kept quadtree windows of level L (Boxes2D).
+- ``camera/{name}/candidates/level_{L}``: every candidate's first contact (Points2D, coloured
+  by cost; class id = :class:`planner_core.Reason`, whose name the viewer shows).
+- ``camera/{name}/pairs/level_{L}``: each candidate's contact pair (LineStrips2D).
+- ``camera/{name}/grasp``: the chosen grasp of every part: its axis and both finger
+  rectangles, labelled with the part, its cost and level.
 - ``timing/level_{L}`` and ``timing/total``: milliseconds (Scalars); ``log``: TextLog.
 
 Timelines: ``frame`` (the camera's frame id), ``query`` (the plan's sequence number),
 ``level`` (the quadtree level, to scrub level by level) and ``stamp`` (capture time).
+
+The layout (:func:`blueprint`) has one set of image views per camera; it is sent again
+whenever a camera is seen for the first time.
 
 One long-lived RecordingStream per writer (each keeps threads and memory for the life of the
 process); the file is rotated by size with ``save(new_path)``.
@@ -24,6 +29,7 @@ process); the file is rotated by size with ``save(new_path)``.
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -40,37 +46,46 @@ _log = logging.getLogger("service.sinks.rerun")
 APPLICATION_ID = "quadgrasp"
 
 
-def blueprint() -> rrb.Blueprint:
-    """The layout the viewer opens on: the image with overlays (tabs: the plan, the contact
-    pairs, the boundary image), the timings and the log."""
-    grasps = "+ /camera/grasp"
-    views = rrb.Tabs(
+def camera_root(camera: str) -> str:
+    """The entity path under which a camera's plans are logged."""
+    return f"camera/{rr.escape_entity_path_part(camera)}"
+
+
+def _camera_views(camera: str) -> rrb.Tabs:
+    """One camera's image with overlays, as tabs: the plan, the contact pairs, the boundary
+    image."""
+    root = "/" + camera_root(camera)
+    grasps = f"+ {root}/grasp"
+    return rrb.Tabs(
         rrb.Spatial2DView(
-            origin="camera",
-            name="plan",
-            contents=["+ /camera/image", "+ /camera/windows/**", "+ /camera/candidates/**", grasps],
+            origin=root,
+            name=f"{camera}: plan",
+            contents=[f"+ {root}/image", f"+ {root}/windows/**", f"+ {root}/candidates/**", grasps],
         ),
         rrb.Spatial2DView(
-            origin="camera",
-            name="contact pairs",
-            contents=["+ /camera/image", "+ /camera/pairs/**", grasps],
+            origin=root,
+            name=f"{camera}: contact pairs",
+            contents=[f"+ {root}/image", f"+ {root}/pairs/**", grasps],
         ),
         rrb.Spatial2DView(
-            origin="camera", name="boundary image", contents=["+ /camera/boundary", grasps]
+            origin=root, name=f"{camera}: boundary image", contents=[f"+ {root}/boundary", grasps]
         ),
     )
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            views,
-            rrb.Vertical(
-                rrb.TimeSeriesView(origin="timing", name="timing (ms)"),
-                rrb.TextLogView(origin="log", name="log"),
-                row_shares=[2, 1],
-            ),
-            column_shares=[3, 1],
-        ),
-        collapse_panels=True,
+
+
+def blueprint(cameras: Sequence[str] = ()) -> rrb.Blueprint:
+    """The layout the viewer opens on: each camera's image with overlays (a grid of them for
+    several cameras), the timings and the log."""
+    side = rrb.Vertical(
+        rrb.TimeSeriesView(origin="timing", name="timing (ms)"),
+        rrb.TextLogView(origin="log", name="log"),
+        row_shares=[2, 1],
     )
+    if not cameras:
+        return rrb.Blueprint(side, collapse_panels=True)
+    tabs = [_camera_views(c) for c in cameras]
+    views = tabs[0] if len(tabs) == 1 else rrb.Grid(*tabs)
+    return rrb.Blueprint(rrb.Horizontal(views, side, column_shares=[3, 1]), collapse_panels=True)
 
 
 def _annotations() -> rr.AnnotationContext:
@@ -133,9 +148,12 @@ class RerunWriter:
         self.max_bytes = max_bytes
         self.files: list[Path] = []
         self._bytes_in_file = 0
-        # The level entities the last plan drew on: what a plan that draws fewer must clear
-        # (the viewer shows an entity's latest value, an older plan's windows included).
-        self._drawn: set[str] = set()
+        # Per camera, the level entities its last plan drew on: what a plan that draws fewer
+        # must clear (the viewer shows an entity's latest value, an older plan's windows
+        # included).
+        self._drawn: dict[str, set[str]] = {}
+        # The cameras seen so far, in order: the layout has views for each.
+        self._cameras: list[str] = []
         self._rec = rr.RecordingStream(APPLICATION_ID)
         if connect_url is not None:
             self._rec.connect_grpc(connect_url, default_blueprint=blueprint())
@@ -145,7 +163,7 @@ class RerunWriter:
 
     def _open(self, path: Path) -> None:
         """Start writing to ``path``, with the blueprint and the static data."""
-        self._rec.save(path, default_blueprint=blueprint())
+        self._rec.save(path, default_blueprint=blueprint(self._cameras))
         self._rec.log("camera", _annotations(), static=True)
         self.files.append(path)
         self._bytes_in_file = 0
@@ -197,8 +215,12 @@ class RerunWriter:
         image = ctx.image
         if image is None:
             return
+        if ctx.camera not in self._cameras:
+            self._cameras.append(ctx.camera)
+            rec.send_blueprint(blueprint(self._cameras))
+        root = camera_root(ctx.camera)
         rec.log(
-            "camera/image",
+            f"{root}/image",
             rr.Image(image, color_model="BGR") if image.ndim == 3 else rr.Image(image),
         )
         if bundle.parts:
@@ -210,9 +232,9 @@ class RerunWriter:
                 x0, y0, x1, y1 = max(ox, 0), max(oy, 0), min(ox + pw, w), min(oy + ph, h)
                 crop = part.encoded[y0 - oy : y1 - oy, x0 - ox : x1 - ox]
                 boundary[y0:y1, x0:x1] = np.maximum(boundary[y0:y1, x0:x1], crop)
-            rec.log("camera/boundary", rr.Image(boundary))
+            rec.log(f"{root}/boundary", rr.Image(boundary))
         else:  # no part: the previous plan's boundary image must not stay over this frame
-            rec.log("camera/boundary", rr.Clear(recursive=False))
+            rec.log(f"{root}/boundary", rr.Clear(recursive=False))
         self._log_levels(bundle)
         self._log_choice(bundle)
         self._rotate_if_large(bundle)
@@ -220,6 +242,7 @@ class RerunWriter:
     def _log_levels(self, bundle: PlanBundle) -> None:
         """Windows, candidates and timings of every level (on the ``level`` timeline)."""
         rec = self._rec
+        root = camera_root(bundle.context.camera)
         drawn: set[str] = set()
         by_level: dict[int, list[int]] = {}
         for i, ev in enumerate(bundle.levels):
@@ -230,12 +253,12 @@ class RerunWriter:
             batches = [b for b in bundle.candidates if b.level == level]
             boxes = np.concatenate([e.windows_xyxy for e in events]) if events else np.zeros((0, 4))
             rec.log(
-                f"camera/windows/level_{level}",
+                f"{root}/windows/level_{level}",
                 rr.Boxes2D(
                     array=_in_viewer(boxes), array_format=rr.Box2DFormat.XYXY, colors=_WINDOW_RGBA
                 ),
             )
-            drawn.add(f"camera/windows/level_{level}")
+            drawn.add(f"{root}/windows/level_{level}")
             if batches:
                 p1 = np.concatenate([b.p1 for b in batches])
                 p2 = np.concatenate([b.p2 for b in batches])
@@ -245,29 +268,30 @@ class RerunWriter:
                 # per-candidate strings to build on this thread.
                 colours = _cost_colours(cost)
                 rec.log(
-                    f"camera/candidates/level_{level}",
+                    f"{root}/candidates/level_{level}",
                     rr.Points2D(_in_viewer(p1), colors=colours, class_ids=reason, radii=2.0),
                 )
                 ok = np.isfinite(p2).all(axis=1)
                 strips = np.stack([p1[ok], p2[ok]], axis=1)
                 rec.log(
-                    f"camera/pairs/level_{level}",
+                    f"{root}/pairs/level_{level}",
                     rr.LineStrips2D(_in_viewer(strips), colors=colours[ok], radii=0.5),
                 )
-                drawn |= {f"camera/candidates/level_{level}", f"camera/pairs/level_{level}"}
+                drawn |= {f"{root}/candidates/level_{level}", f"{root}/pairs/level_{level}"}
             rec.log(f"timing/level_{level}", rr.Scalars(sum(e.time_ms for e in events)))
         # What the last plan drew and this one did not (deeper levels, a level without
         # candidates): cleared at this plan's time, so that it shows over no other frame.
         self._at_plan_time(bundle)
-        for entity in sorted(self._drawn - drawn):
+        for entity in sorted(self._drawn.get(root, set()) - drawn):
             rec.log(entity, rr.Clear(recursive=False))
-        self._drawn = drawn
+        self._drawn[root] = drawn
         if bundle.result is not None:
             rec.log("timing/total", rr.Scalars(bundle.result.timing.total_ms))
 
     def _log_choice(self, bundle: PlanBundle) -> None:
         """The chosen grasp of each part, with both finger rectangles."""
         rec = self._rec
+        root = camera_root(bundle.context.camera)
         self._at_plan_time(bundle)  # off the level timeline the levels were logged on
         # Every part's grasp in one entity, replaced by each plan: one call, and no grasp of a
         # part the previous plan had lingers.
@@ -288,7 +312,7 @@ class RerunWriter:
             labels += [f"#{choice.part_index} c={g.cost:.2f} L{g.level}", "", ""]
         if strips:
             rec.log(
-                "camera/grasp",
+                f"{root}/grasp",
                 rr.LineStrips2D(
                     [_in_viewer(strip) for strip in strips],
                     colors=np.tile(_GRASP_RGBA, len(strips) // 3),
@@ -297,7 +321,7 @@ class RerunWriter:
                 ),
             )
         elif bundle.choices or bundle.result is not None:  # a plan without any grasp
-            rec.log("camera/grasp", rr.Clear(recursive=False))
+            rec.log(f"{root}/grasp", rr.Clear(recursive=False))
         if bundle.result is not None:
             rec.log(
                 "log",

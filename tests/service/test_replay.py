@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import json
 import shutil
 import subprocess
@@ -104,7 +105,14 @@ def test_conversion_to_rerun(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     rows = rrd_rows(out)
     golden = json.loads(session.with_suffix(".summary.json").read_text())
-    assert rows["/camera/image"] == sum(r["image_shape"] is not None for r in golden["requests"])
+    # Each camera's frames under its own entity: shapes.mcap has two cameras, "top" and
+    # "side", whose frame ids overlap.
+    cameras = collections.Counter(
+        r["camera"] for r in golden["requests"] if r["image_shape"] is not None
+    )
+    assert len(cameras) == 2
+    assert {c: rows[f"/camera/{c}/image"] for c in cameras} == cameras
+    assert "/camera/image" not in rows
 
 
 def _republish(session: Path, endpoint: str) -> subprocess.CompletedProcess[str]:

@@ -45,8 +45,8 @@ def test_every_level_and_candidate_is_recorded(tmp_path: Path) -> None:
         writer.write(b)
     writer.close()
     rows = rrd_rows(path)
-    assert rows["/camera/image"] == 2
-    assert rows["/camera/boundary"] == 2
+    assert rows["/camera/cam0/image"] == 2
+    assert rows["/camera/cam0/boundary"] == 2
     # One row per level per plan for windows, candidates and pairs: entity paths per level.
     levels = collections.Counter(ev.level for b in bundles for ev in b.levels)
     assert set(levels) == {1, 2, 3, 4, 5}
@@ -55,17 +55,17 @@ def test_every_level_and_candidate_is_recorded(tmp_path: Path) -> None:
     assert cleared
     for level, n in levels.items():
         drawn = n + (level in cleared)
-        assert rows[f"/camera/windows/level_{level}"] == drawn
-        assert rows[f"/camera/candidates/level_{level}"] == drawn
-        assert rows[f"/camera/pairs/level_{level}"] == drawn
+        assert rows[f"/camera/cam0/windows/level_{level}"] == drawn
+        assert rows[f"/camera/cam0/candidates/level_{level}"] == drawn
+        assert rows[f"/camera/cam0/pairs/level_{level}"] == drawn
         assert rows[f"/timing/level_{level}"] == n
     assert rows["/timing/total"] == 2
-    assert rows["/camera/grasp"] == 2
+    assert rows["/camera/cam0/grasp"] == 2
     assert rows["/log"] == 2
     # And the number of candidate points logged equals the trace's.
     points = 0
     for chunk in rerun_chunk.RrdReader(path).store().stream():
-        if str(chunk.entity_path).startswith("/camera/candidates/"):
+        if str(chunk.entity_path).startswith("/camera/cam0/candidates/"):
             batch = chunk.to_record_batch()
             if "Points2D:positions" not in batch.schema.names:  # a Clear
                 continue
@@ -86,7 +86,7 @@ def test_errors_are_text_logs_and_images_are_optional(tmp_path: Path) -> None:
     writer.close()
     rows = rrd_rows(path)
     assert rows["/log"] == 1
-    assert "/camera/image" not in rows
+    assert "/camera/cam0/image" not in rows
 
 
 def test_files_rotate_by_size(tmp_path: Path) -> None:
@@ -97,7 +97,7 @@ def test_files_rotate_by_size(tmp_path: Path) -> None:
     writer.close()
     assert len(writer.files) >= 2
     assert writer.files[1].name == "rot-0001.rrd"
-    total = sum(rrd_rows(f)["/camera/image"] for f in writer.files)
+    total = sum(rrd_rows(f)["/camera/cam0/image"] for f in writer.files)
     assert total == 4
     for f in writer.files:  # every file carries the static annotation context
         assert rrd_rows(f)["/camera"] == 1
@@ -118,8 +118,9 @@ def test_grasp_plan_writes_an_rrd(tmp_path: Path) -> None:
     )
     assert out.returncode == 0, out.stderr
     rows = rrd_rows(rrd)
-    assert rows["/camera/image"] == 1
-    assert rows["/camera/windows/level_1"] == 1
+    # grasp-plan names the camera after the image file.
+    assert rows["/camera/scene/image"] == 1
+    assert rows["/camera/scene/windows/level_1"] == 1
 
 
 def test_the_service_records_every_plan_error_and_warning(tmp_path: Path) -> None:
@@ -148,7 +149,7 @@ def test_the_service_records_every_plan_error_and_warning(tmp_path: Path) -> Non
         assert svc.stop() == 0, svc.log()
     assert recording["dropped"] == 0
     rows = rrd_rows(rrd)
-    assert rows["/camera/image"] == 3
+    assert rows["/camera/c/image"] == 3  # as the MCAP file's /c/image
     assert rows["/log"] == 5  # three plans, one error reply, one warning (the refused frame)
     counts = mcap_topic_counts(mcap)
     assert counts["/c/image"] == 3
@@ -196,7 +197,7 @@ def test_recordings_survive_a_killed_service(tmp_path: Path) -> None:
         time.sleep(0.1)
     assert summary is not None
     assert len(list(read_plans(mcap))) == 3
-    assert rrd_rows(rrd)["/camera/image"] == 3
+    assert rrd_rows(rrd)["/camera/c/image"] == 3
 
 
 def test_overlays_sit_on_the_pixels_they_name(tmp_path: Path) -> None:
@@ -211,7 +212,7 @@ def test_overlays_sit_on_the_pixels_they_name(tmp_path: Path) -> None:
     writer.close()
     logged = []
     for chunk in rerun_chunk.RrdReader(path).store().stream():
-        if str(chunk.entity_path) == "/camera/candidates/level_1":
+        if str(chunk.entity_path) == "/camera/cam0/candidates/level_1":
             batch = chunk.to_record_batch()
             column = batch.column(batch.schema.get_field_index("Points2D:positions"))
             logged += [p for row in column.to_pylist() for p in row]
@@ -241,7 +242,53 @@ def test_a_plan_with_fewer_levels_clears_the_deeper_ones(tmp_path: Path) -> None
             queries = batch.column(batch.schema.get_field_index("query")).to_pylist()
             cleared[str(chunk.entity_path)] += queries
     deeper = {
-        f"/camera/{e}/level_{lv}" for e in ("windows", "candidates", "pairs") for lv in (2, 3, 4)
+        f"/camera/cam0/{e}/level_{lv}"
+        for e in ("windows", "candidates", "pairs")
+        for lv in (2, 3, 4)
     }
     assert {e for e, q in cleared.items() if q == [1]} >= deeper
     assert not any(e.endswith("level_1") for e in cleared)
+
+
+def _view_origins(path: Path) -> list[str]:
+    """The origins of the camera views of an .rrd file's latest blueprint (the layout is sent
+    again for each new camera; the viewer shows the last one)."""
+    reader = rerun_chunk.RrdReader(path)
+    latest: tuple[object, list[str]] = (None, [])
+    for store in reader.blueprints():
+        origins: list[str] = []
+        logged = []
+        for chunk in reader.stream(store=store):
+            batch = chunk.to_record_batch()
+            logged += (
+                batch.column(batch.schema.get_field_index("log_time")).cast("int64").to_pylist()
+            )
+            if "ViewBlueprint:space_origin" in batch.schema.names:
+                for value in batch.column("ViewBlueprint:space_origin").to_pylist():
+                    origins += [str(v) for v in value if str(v).startswith("/camera/")]
+        if latest[0] is None or max(logged) > latest[0]:  # type: ignore[operator]
+            latest = (max(logged), origins)
+    return sorted(latest[1])
+
+
+def test_each_camera_has_its_own_entities_and_views(tmp_path: Path) -> None:
+    # Two cameras whose frame ids coincide (each counts its own frames): each camera's image
+    # and overlays go under its own entity, so neither draws over the other on the frame
+    # timeline, and the layout shows both. It used to be one "camera/" for all.
+    path = tmp_path / "two.rrd"
+    writer = RerunWriter(path)
+    for i, (camera, shape) in enumerate(
+        [("top", "circle"), ("side", "l_shape"), ("top", "square")]
+    ):
+        img = np.ascontiguousarray(demo_scene(shape).image)
+        rec = PlanRecorder(PlanContext(camera, 7, 10**9 * (i + 1), img, Gripper(), sequence=i))
+        plan_grasp(img, trace=rec)
+        writer.write(rec.bundle)
+    writer.close()
+    rows = rrd_rows(path)
+    assert (rows["/camera/top/image"], rows["/camera/side/image"]) == (2, 1)
+    assert (rows["/camera/top/grasp"], rows["/camera/side/grasp"]) == (2, 1)
+    assert "/camera/image" not in rows
+    # The side camera's plan of a deeper level does not clear the top camera's levels.
+    assert rows["/camera/top/windows/level_1"] == 2
+    assert _view_origins(path) == ["/camera/side"] * 3 + ["/camera/top"] * 3
