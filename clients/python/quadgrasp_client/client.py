@@ -293,6 +293,68 @@ def ended_without_reply(what: str, timeout_s: float) -> GraspTimeout:
     )
 
 
+class _GoneWatch:
+    """Ends the wait for one query when the service instance it was sent to goes away.
+
+    Used as a context manager around the query: :meth:`watch` arranges for ``on_gone`` to be
+    called :data:`GONE_GRACE_S` after ``sid``'s liveliness token goes (at once if ``sid`` was
+    ``picked`` from the live ones and has gone since), unless the block has ended by then.
+
+    Parameters
+    ----------
+    core : _ClientCore
+        The client whose liveliness subscriber reports the token going.
+    sid : str
+        The service instance the query is sent to.
+    picked : bool
+        ``sid`` was picked from the live instances (not pinned by the caller): if it is no
+        longer alive when watched, nothing will answer.
+    """
+
+    def __init__(self, core: _ClientCore, sid: str, *, picked: bool) -> None:
+        self._core = core
+        self._sid = sid
+        self._picked = picked
+        self._on_gone: Callable[[], None] | None = None
+        self.gone = False  # the instance went away before the query ended
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def watch(self, on_gone: Callable[[], None]) -> None:
+        """Call ``on_gone`` (once, on another thread, or at once here) when the instance is
+        taken to be gone, if the query has not ended by then: its query will not be
+        answered, so end the wait."""
+        assert self._on_gone is None
+
+        def fire() -> None:
+            if self._on_gone is not fire:  # that query is over
+                return
+            self.gone = True
+            on_gone()
+
+        self._on_gone = fire
+        self._core._watch(self._sid, fire, picked=self._picked)
+
+    def close(self) -> None:
+        """The query is over: stop watching (no-op if not watching)."""
+        if self._on_gone is not None:
+            self._core._unwatch(self._sid, self._on_gone)
+            self._on_gone = None
+
+    def no_reply(self, what: str, timeout_s: float) -> GraspTimeout:
+        """The GraspTimeout of the query, which ended without a reply: its instance went
+        away, or (Zenoh ended it) none took it."""
+        if self.gone:
+            return GraspTimeout(
+                what, timeout_s, reason="the service instance went away before answering"
+            )
+        return ended_without_reply(what, timeout_s)
+
+
 class _Attempts:
     """Which replica to ask next for one query, and whether to ask another after a failure.
 
@@ -310,8 +372,7 @@ class _Attempts:
         self._deadline = time.monotonic() + timeout_s
         self._tried: set[str] = set()
         self._asking: str | None = None
-        self._on_gone: Callable[[], None] | None = None
-        self.gone = False  # the replica of the current attempt went away before answering
+        self._gone: _GoneWatch | None = None  # the current attempt's
 
     def __enter__(self) -> Self:
         return self
@@ -322,36 +383,18 @@ class _Attempts:
     def _done(self) -> None:
         """The current attempt is over."""
         if self._asking is not None:
-            if self._on_gone is not None:
-                self._core._unwatch(self._asking, self._on_gone)
-                self._on_gone = None
+            if self._gone is not None:
+                self._gone.close()
+                self._gone = None
             self._core._release(self._asking)
             self._asking = None
 
-    def watch(self, on_gone: Callable[[], None]) -> None:
-        """Call ``on_gone`` :data:`GONE_GRACE_S` after the current attempt's replica goes away,
-        if the attempt has not ended by then (its query will not be answered: end the wait, so
-        that another replica is asked)."""
-        assert self._asking is not None
-        assert self._on_gone is None
-
-        def fire() -> None:
-            if self._on_gone is not fire:  # that attempt is over
-                return
-            self.gone = True
-            on_gone()
-
-        self._on_gone = fire
-        self._core._watch(self._asking, fire, picked=self._service_id is None)
-
-    def no_reply(self, what: str, timeout_s: float) -> GraspTimeout:
-        """The GraspTimeout of the current attempt's query, which ended without a reply: its
-        replica went away, or (Zenoh ended it) none took it."""
-        if self.gone:
-            return GraspTimeout(
-                what, timeout_s, reason="the service instance went away before answering"
-            )
-        return ended_without_reply(what, timeout_s)
+    @property
+    def gone(self) -> _GoneWatch:
+        """The current attempt's watch on its replica: :meth:`_GoneWatch.watch` ends the wait
+        :data:`GONE_GRACE_S` after the replica goes away, so that another one is asked."""
+        assert self._gone is not None
+        return self._gone
 
     def left(self) -> float:
         """Seconds left of the query's one timeout (GraspTimeout when none is)."""
@@ -365,11 +408,11 @@ class _Attempts:
         """The replica to ask and the time left then (GraspTimeout when none is left):
         waiting for a live replica takes from the same timeout."""
         self._done()
-        self.gone = False
         self.left()
         self._asking = self._core._pick(
             self._service_id, self._deadline, self._timeout_s, frozenset(self._tried)
         )
+        self._gone = _GoneWatch(self._core, self._asking, picked=self._service_id is None)
         return self._asking, self.left()
 
     def failed(self, sid: str, exc: GraspTimeout | Busy) -> None:
@@ -495,34 +538,80 @@ class GraspClient(_ClientCore):
             while True:
                 sid, left = attempts.next()
                 what = f"plan query to {sid}"
-                # Cancelled (the iteration ends) if the replica goes away meanwhile.
-                cancel = zenoh.CancellationToken()
-                attempts.watch(cancel.cancel)
                 try:
-                    for reply in self._session.get(
+                    reply = self._get(
                         self.keys.plan(sid),
+                        what,
+                        left,
+                        attempts.gone,
                         payload=req.to_json(),
                         attachment=data,
-                        timeout=left,
-                        cancellation_token=cancel,
-                    ):
-                        return self._result(reply, req, what, left)
-                    raise attempts.no_reply(what, left)
+                    )
+                    return self._result(reply, req, what, left)
                 except (GraspTimeout, Busy) as exc:
                     attempts.failed(sid, exc)
 
     def health(
         self, service_id: str | None = None, *, timeout_s: float | None = None
     ) -> dict[str, Any]:
-        """The health reply of one instance (default: the first alive)."""
+        """The health reply of one instance.
+
+        Parameters
+        ----------
+        service_id : str, optional
+            Ask this instance; default: the first alive (waiting for one, within the same
+            timeout). Never asked again of another instance.
+        timeout_s : float, optional
+            Default: the client's ``timeout_s``.
+
+        Returns
+        -------
+        dict
+            The reply's JSON object (docs/protocol.md, *Health*).
+
+        Raises
+        ------
+        GraspTimeout
+            No reply within the timeout; or, with its ``reason``, none will come: the
+            instance's liveliness token went while the query was in flight (the query is
+            given up :data:`GONE_GRACE_S` after that, as plan queries are), or Zenoh ended
+            the query without a reply (e.g. no instance ``service_id`` is alive).
+        ServiceUnavailable
+            No ``service_id`` given and no instance alive within the timeout.
+        ServiceError, ProtocolError
+            An error reply, or a reply that is not a JSON object.
+        """
         t = self._timeout(timeout_s)
         sid = check_name(
             "service", service_id if service_id is not None else self.wait_for_service(t)
         )
         what = f"health query to {sid}"
-        for reply in self._session.get(self.keys.health(sid), timeout=t):
-            return self._health(reply, what, t)
-        raise ended_without_reply(what, t)
+        with _GoneWatch(self, sid, picked=service_id is None) as gone:
+            return self._health(self._get(self.keys.health(sid), what, t, gone), what, t)
+
+    def _get(
+        self,
+        key: str,
+        what: str,
+        timeout_s: float,
+        gone: _GoneWatch,
+        *,
+        payload: bytes | None = None,
+        attachment: bytes | None = None,
+    ) -> zenoh.Reply:
+        """The first reply of a query to one instance; the query is cancelled (and raises
+        ``gone``'s GraspTimeout) when ``gone`` finds the instance gone meanwhile."""
+        cancel = zenoh.CancellationToken()
+        gone.watch(cancel.cancel)
+        for reply in self._session.get(
+            key,
+            payload=payload,
+            attachment=attachment,
+            timeout=timeout_s,
+            cancellation_token=cancel,
+        ):
+            return reply
+        raise gone.no_reply(what, timeout_s)
 
     def close(self) -> None:
         """Close the session (if this client opened it)."""
@@ -576,26 +665,21 @@ class AsyncGraspClient(_ClientCore):
         key: str,
         what: str,
         timeout_s: float,
+        gone: _GoneWatch,
         *,
         payload: bytes | None = None,
         attachment: bytes | None = None,
-        attempts: _Attempts | None = None,
     ) -> zenoh.Reply:
-        """The first reply of a query, awaited on the loop; with ``attempts``, the wait also
-        ends when the attempt's replica goes away."""
+        """The first reply of a query to one instance, awaited on the loop; the wait also
+        ends (``gone``'s GraspTimeout) when ``gone`` finds the instance gone meanwhile."""
         loop = asyncio.get_running_loop()
         done: asyncio.Future[zenoh.Reply] = loop.create_future()
-
-        def no_reply() -> GraspTimeout:
-            if attempts is None:
-                return ended_without_reply(what, timeout_s)
-            return attempts.no_reply(what, timeout_s)
 
         def settle(reply: zenoh.Reply | None) -> None:
             if done.done():
                 return
             if reply is None:
-                done.set_exception(no_reply())
+                done.set_exception(gone.no_reply(what, timeout_s))
             else:
                 done.set_result(reply)
 
@@ -607,8 +691,7 @@ class AsyncGraspClient(_ClientCore):
             # Zenoh's Timeout error reply first), or without any.
             loop.call_soon_threadsafe(settle, None)
 
-        if attempts is not None:
-            attempts.watch(on_end)
+        gone.watch(on_end)
         self._session.get(
             key,
             zenoh.handlers.Callback(on_reply, on_end),
@@ -661,9 +744,9 @@ class AsyncGraspClient(_ClientCore):
                         self.keys.plan(sid),
                         what,
                         left,
+                        attempts.gone,
                         payload=req.to_json(),
                         attachment=data,
-                        attempts=attempts,
                     )
                     return self._result(reply, req, what, left)
                 except (GraspTimeout, Busy) as exc:
@@ -672,13 +755,15 @@ class AsyncGraspClient(_ClientCore):
     async def health(
         self, service_id: str | None = None, *, timeout_s: float | None = None
     ) -> dict[str, Any]:
-        """The health reply of one instance (default: the first alive)."""
+        """Like :meth:`GraspClient.health`, awaited."""
         t = self._timeout(timeout_s)
         sid = check_name(
             "service", service_id if service_id is not None else await self.wait_for_service(t)
         )
         what = f"health query to {sid}"
-        return self._health(await self._get(self.keys.health(sid), what, t), what, t)
+        with _GoneWatch(self, sid, picked=service_id is None) as gone:
+            reply = await self._get(self.keys.health(sid), what, t, gone)
+            return self._health(reply, what, t)
 
     async def close(self) -> None:
         """Close the session (if this client opened it)."""
