@@ -2,7 +2,8 @@
 
     grasp-replay FILE.mcap --verify             plan every recorded frame and request again;
                                                 exit 1 on any difference from the recorded reply
-    grasp-replay FILE.mcap --rrd OUT.rrd        the session as a Rerun recording
+    grasp-replay FILE.mcap --rrd OUT.rrd        the session as a Rerun recording (its plans
+                                                traced again, and the service's log lines)
     grasp-replay FILE.mcap --republish [--connect ENDPOINT] [--speed 1.0]
                  [--tls-root-ca PEM [--tls-cert PEM --tls-key PEM]]
                  [--user NAME --password-file FILE]
@@ -48,8 +49,8 @@ from service.calibration import TableMapping
 from service.decode import decode_frame
 from service.errors import RecordingError, RequestError
 from service.handler import plan_reply
-from service.sinks.base import PlanContext, PlanRecorder
-from service.sinks.mcap_writer import TOPIC_LOG, TOPIC_REPLY, TOPIC_REQUEST
+from service.sinks.base import PlanBundle, PlanContext, PlanRecorder
+from service.sinks.mcap_writer import TOPIC_LOG, TOPIC_REPLY, TOPIC_REQUEST, TOPIC_SERVICE_LOG
 from service.table import GripperSpec
 
 _log = logging.getLogger("service.replay")
@@ -66,6 +67,46 @@ class RecordedPlan:
     image: NDArray[np.uint8] | None = None
     reply: dict[str, Any] | None = None
     error: str | None = None
+
+
+# Python's level name of each foxglove.Log level the MCAP writer records a log line at (it
+# records CRITICAL as FATAL, and a level it has no name for as INFO).
+_LEVEL_NAMES = {
+    Log.DEBUG: "DEBUG",
+    Log.INFO: "INFO",
+    Log.WARNING: "WARNING",
+    Log.ERROR: "ERROR",
+    Log.FATAL: "CRITICAL",
+}
+
+
+@dataclass(frozen=True)
+class RecordedLogLine:
+    """One of the service's own log lines (WARNING and up), as recorded on
+    ``/quadgrasp/service_log``.
+
+    Attributes
+    ----------
+    level : str
+        Python's level name (``WARNING``, ``ERROR``, ``CRITICAL``).
+    name : str
+        The logger's name.
+    message : str
+        The formatted record (a traceback on the lines after it, if it had one).
+    stamp_ns : int
+        When it was recorded, ns since the epoch.
+    """
+
+    level: str
+    name: str
+    message: str
+    stamp_ns: int
+
+    def bundle(self) -> PlanBundle:
+        """The log-line bundle the service's recorder had it as (with no service id: the
+        MCAP file does not keep it)."""
+        context = PlanContext.without_frame(stamp_ns=self.stamp_ns, service_id=None)
+        return PlanBundle(context, log_line=(self.level, self.name, self.message))
 
 
 def _image(msg: RawImage) -> NDArray[np.uint8]:
@@ -92,6 +133,18 @@ def read_plans(path: Path) -> Iterator[RecordedPlan]:
     Raises RecordingError: not an MCAP file, or a message on one of quadgrasp's topics that
     does not decode as what the service writes there.
     """
+    for item in read_session(path):
+        if isinstance(item, RecordedPlan):
+            yield item
+
+
+def read_session(path: Path) -> Iterator[RecordedPlan | RecordedLogLine]:
+    """The recorded plans and service log lines of an MCAP file, in recorded order (a cut
+    file: up to its last chunk). The recorder writes one plan or log line at a time, so a
+    plan is whole when the next request or log line comes.
+
+    Raises RecordingError as :func:`read_plans` does.
+    """
     channels: dict[int, Channel] = {}
     current: RecordedPlan | None = None
     with path.open("rb") as f:
@@ -110,6 +163,11 @@ def read_plans(path: Path) -> Iterator[RecordedPlan]:
                     if current is not None:
                         yield current
                     current = RecordedPlan(_json(path, topic, record.data), record.log_time)
+                elif topic == TOPIC_SERVICE_LOG:
+                    if current is not None:
+                        yield current
+                        current = None
+                    yield _log_line(path, record)
                 elif current is not None:
                     _add(path, current, topic, record.data)
         except (McapError, EOFError, struct.error) as exc:
@@ -124,6 +182,23 @@ def read_plans(path: Path) -> Iterator[RecordedPlan]:
             )
     if current is not None:
         yield current
+
+
+def _log_line(path: Path, record: Message) -> RecordedLogLine:
+    """A ``/quadgrasp/service_log`` message; RecordingError if it is no foxglove.Log."""
+    log = Log()
+    try:
+        log.ParseFromString(record.data)
+    except DecodeError as exc:
+        raise RecordingError(
+            path, f"a message on {TOPIC_SERVICE_LOG} is not what quadgrasp records there ({exc})"
+        ) from exc
+    stamp_ns = (
+        log.timestamp.seconds * 1_000_000_000 + log.timestamp.nanos
+        if log.HasField("timestamp")
+        else record.log_time
+    )
+    return RecordedLogLine(_LEVEL_NAMES.get(log.level, "INFO"), log.name, log.message, stamp_ns)
 
 
 def _json(path: Path, topic: str, data: bytes) -> dict[str, Any]:
@@ -314,62 +389,83 @@ def summary(path: Path) -> dict[str, Any]:
     }
 
 
-def to_rrd(path: Path, out: Path) -> int:
-    """The session as a Rerun recording (each plan traced again: replans are identical).
+def _traced(plan: RecordedPlan, index: int) -> PlanBundle:
+    """The bundle of a recorded plan, traced again (replans are identical), with its recorded
+    reply and error; ``index`` is its place in the file (its query number if none was
+    recorded)."""
+    req = plan.request
+    gripper, config, _ = _settings(req)
+    ctx = PlanContext(
+        camera=req.get("camera", "camera"),
+        frame_id=int(req.get("frame_id", 0)),
+        stamp_ns=int(req.get("stamp_ns", 0)),
+        image=plan.image,
+        gripper=gripper.px,
+        request_id=req.get("request_id"),
+        service_id=req.get("service_id"),
+        # The recorded query number (a rotated file's first plan is not query 0).
+        sequence=int(req.get("sequence", index)),
+        config=config,
+        part=req.get("part"),
+        gripper_mm=dict(gripper.mm),
+        calibration=req.get("calibration"),
+    )
+    rec = PlanRecorder(ctx)
+    if plan.image is not None:
+        try:
+            replan(plan, trace=rec)
+        except PlannerError as exc:
+            rec.bundle.error = ("planner_error", str(exc))
+        except RequestError as exc:
+            rec.bundle.error = (exc.code, exc.message)
+    if plan.error is not None:
+        rec.bundle.error = ("recorded", plan.error)
+    rec.bundle.reply = plan.reply
+    return rec.bundle
 
-    ``out`` is made once the first plan has been read, so a file that is no session leaves
-    nothing behind; it may not be ``path`` itself (RecordingError).
+
+def to_rrd(path: Path, out: Path) -> int:
+    """The session as a Rerun recording: each plan traced again (replans are identical) and
+    each of the service's log lines, in recorded order, as the live recording logs them.
+
+    ``out`` is made once the first plan has been read, so a file that is no session (log
+    lines alone included) leaves nothing behind; it may not be ``path`` itself
+    (RecordingError).
     """
     from service.sinks.rerun_writer import RerunWriter  # rerun is heavy: import on demand
 
     if out.resolve() == path.resolve():
         raise RecordingError(out, "is the session being converted: give another OUT.rrd")
     writer: RerunWriter | None = None
-    n = 0
+    waiting: list[PlanBundle] = []  # log lines before the first plan
+    n = lines = 0
     try:
-        for i, plan in enumerate(read_plans(path)):
-            _progress(i + 1, "converting")
-            req = plan.request
-            gripper, config, _ = _settings(req)
-            ctx = PlanContext(
-                camera=req.get("camera", "camera"),
-                frame_id=int(req.get("frame_id", 0)),
-                stamp_ns=int(req.get("stamp_ns", 0)),
-                image=plan.image,
-                gripper=gripper.px,
-                request_id=req.get("request_id"),
-                service_id=req.get("service_id"),
-                # The recorded query number (a rotated file's first plan is not query 0).
-                sequence=int(req.get("sequence", i)),
-                config=config,
-                part=req.get("part"),
-                gripper_mm=dict(gripper.mm),
-                calibration=req.get("calibration"),
-            )
-            rec = PlanRecorder(ctx)
-            if plan.image is not None:
-                try:
-                    replan(plan, trace=rec)
-                except PlannerError as exc:
-                    rec.bundle.error = ("planner_error", str(exc))
-                except RequestError as exc:
-                    rec.bundle.error = (exc.code, exc.message)
-            if plan.error is not None:
-                rec.bundle.error = ("recorded", plan.error)
-            rec.bundle.reply = plan.reply
+        for item in read_session(path):
+            if isinstance(item, RecordedLogLine):
+                lines += 1
+                if writer is None:
+                    waiting.append(item.bundle())
+                else:
+                    writer.write(item.bundle())
+                continue
+            _progress(n + 1, "converting")
+            bundle = _traced(item, n)
             if writer is None:
                 try:
                     writer = RerunWriter(out)
                 except (OSError, RuntimeError) as exc:  # rerun raises RuntimeError for paths
                     raise RecordingError(out, f"cannot be written: {exc}") from exc
-            writer.write(rec.bundle)
+                for line in waiting:
+                    writer.write(line)
+                waiting.clear()
+            writer.write(bundle)
             n += 1
     finally:
         if writer is not None:
             writer.close()
     if writer is None:
         raise RecordingError(path, _NO_PLANS)
-    print(f"{out}: {n} plans from {path}")
+    print(f"{out}: {n} plans and {lines} service log lines from {path}")
     return 0
 
 

@@ -8,6 +8,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -16,7 +17,7 @@ from planner_core import Gripper, plan_grasp
 from planner_core.scenes import demo_scene
 from service.replay import main as replay_main
 from service.replay import read_plans, summary, verify
-from service.sinks.base import PlanContext, PlanRecorder
+from service.sinks.base import PlanBundle, PlanContext, PlanRecorder
 from service.sinks.mcap_writer import McapWriter
 from tests.conftest import ServiceProcess, rrd_rows, start_service_in
 
@@ -264,3 +265,105 @@ def test_rrd_conversion_keeps_the_recorded_query_numbers(tmp_path: Path) -> None
             batch = chunk.to_record_batch()
             queries += batch.column(batch.schema.get_field_index("query")).to_pylist()
     assert queries == [7, 8]
+
+
+def _log_rows(path: Path) -> list[dict[str, Any]]:
+    """The rows of an .rrd file's ``log`` entity in the order they were logged: text, level
+    and the frame, query and stamp timelines."""
+    rerun_chunk = pytest.importorskip("rerun.chunk")
+    rows: list[tuple[bytes, dict[str, Any]]] = []
+    for chunk in rerun_chunk.RrdReader(path).stream():
+        if str(chunk.entity_path) != "/log":
+            continue
+        batch = chunk.to_record_batch()
+
+        def column(name: str, batch: Any = batch) -> list[Any]:
+            col = batch.column(batch.schema.get_field_index(name))
+            return list(col.cast("int64").to_pylist() if name == "stamp" else col.to_pylist())
+
+        for row_id, text, level, frame, query, stamp in zip(
+            column("rerun.controls.RowId"),
+            column("TextLog:text"),
+            column("TextLog:level"),
+            column("frame"),
+            column("query"),
+            column("stamp"),
+            strict=True,
+        ):
+            (text,), (level,) = text, level  # one of each a row
+            row = {"text": text, "level": level, "frame": frame, "query": query, "stamp": stamp}
+            rows.append((row_id, row))
+    return [row for _, row in sorted(rows, key=lambda r: r[0])]  # row ids grow as logged
+
+
+def test_rrd_conversion_keeps_the_service_log_lines(tmp_path: Path) -> None:
+    """The service's own log lines (``/quadgrasp/service_log``) go into the .rrd as the live
+    recording logs them (a TextLog on ``log``: ``logger: message`` at its level, on frame 0
+    and query 0), at their recorded time and in their place among the plans; the conversion
+    dropped them."""
+    from mcap.reader import make_reader
+
+    from service.sinks.rerun_writer import RerunWriter
+
+    img = np.ascontiguousarray(demo_scene("ellipse").image)
+    lines = [
+        ("WARNING", "service.server", "frame refused key=quadgrasp/cell0/camera/c/image"),
+        ("CRITICAL", "service.planning", "planner process 0 died; starting a new one"),
+        ("ERROR", "service.server", "internal error request_id=r1\nTraceback (most recent...)"),
+    ]
+
+    def line(i: int) -> PlanBundle:
+        ctx = PlanContext.without_frame(stamp_ns=10**18 + i, service_id="svc-a")
+        return PlanBundle(ctx, log_line=lines[i])
+
+    def plan(seq: int) -> PlanBundle:
+        ctx = PlanContext("cam0", seq, 0, img, Gripper(), request_id=f"r{seq}", sequence=seq)
+        rec = PlanRecorder(ctx)
+        rec.bundle.reply = plan_grasp(img, trace=rec).to_dict()
+        return rec.bundle
+
+    session, live = tmp_path / "logged.mcap", tmp_path / "live.rrd"
+    mcap, rerun = McapWriter(session), RerunWriter(live)  # the service's two recorders
+    for bundle in (line(0), plan(0), line(1), plan(1), line(2)):
+        mcap.write(bundle)
+        rerun.write(bundle)
+    mcap.close()
+    rerun.close()
+    with session.open("rb") as f:
+        recorded_ns = [
+            m.log_time
+            for _, c, m in make_reader(f).iter_messages()
+            if c.topic == "/quadgrasp/service_log"
+        ]
+    assert len(recorded_ns) == 3
+
+    out = tmp_path / "logged.rrd"
+    proc = subprocess.run(
+        [sys.executable, "-m", "service.replay", str(session), "--rrd", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    converted = _log_rows(out)
+    # In recorded order among the plans (each plan's own row: its INFO summary line).
+    assert [row["text"].split(" ")[0] for row in converted] == [
+        "service.server:",
+        "plan",
+        "service.planning:",
+        "plan",
+        "service.server:",
+    ], converted
+    got = [row for row in converted if row["level"] != "INFO"]
+    want = [row for row in _log_rows(live) if row["level"] != "INFO"]
+    assert [row["level"] for row in want] == ["WARNING", "CRITICAL", "ERROR"]
+    assert [row["text"] for row in want] == [f"{name}: {msg}" for _, name, msg in lines]
+    # As the live recording has them (text, level, frame 0, query 0), at the time the MCAP
+    # file recorded each line (the live recording has the log record's own time).
+    assert [{k: v for k, v in row.items() if k != "stamp"} for row in got] == [
+        {k: v for k, v in row.items() if k != "stamp"} for row in want
+    ]
+    # (Rerun's writer takes the time as float seconds: exact to a fraction of a microsecond.)
+    stamps = [row["stamp"] for row in got]
+    assert all(abs(a - b) < 1000 for a, b in zip(stamps, recorded_ns, strict=True)), stamps
