@@ -93,9 +93,8 @@ def test_a_session_cut_short_is_read_to_its_last_chunk(tmp_path: Path) -> None:
     assert verify(cut) == 0
 
 
-def test_conversion_to_rerun(tmp_path: Path) -> None:
-    session = RECORDINGS / "shapes.mcap"
-    out = tmp_path / "shapes.rrd"
+def _to_rrd(session: Path, out: Path) -> None:
+    """``grasp-replay SESSION --rrd OUT``, which must succeed."""
     proc = subprocess.run(
         [sys.executable, "-m", "service.replay", str(session), "--rrd", str(out)],
         capture_output=True,
@@ -104,6 +103,12 @@ def test_conversion_to_rerun(tmp_path: Path) -> None:
         check=False,
     )
     assert proc.returncode == 0, proc.stderr
+
+
+def test_conversion_to_rerun(tmp_path: Path) -> None:
+    session = RECORDINGS / "shapes.mcap"
+    out = tmp_path / "shapes.rrd"
+    _to_rrd(session, out)
     rows = rrd_rows(out)
     golden = json.loads(session.with_suffix(".summary.json").read_text())
     # Each camera's frames under its own entity: shapes.mcap has two cameras, "top" and
@@ -338,14 +343,7 @@ def test_rrd_conversion_keeps_the_service_log_lines(tmp_path: Path) -> None:
     assert len(recorded_ns) == 3
 
     out = tmp_path / "logged.rrd"
-    proc = subprocess.run(
-        [sys.executable, "-m", "service.replay", str(session), "--rrd", str(out)],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
-    )
-    assert proc.returncode == 0, proc.stderr
+    _to_rrd(session, out)
     converted = _log_rows(out)
     # In recorded order among the plans (each plan's own row: its INFO summary line).
     assert [row["text"].split(" ")[0] for row in converted] == [
