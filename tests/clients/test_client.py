@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import re
 import socket
 import subprocess
@@ -29,9 +30,10 @@ from quadgrasp_client import (
 )
 from quadgrasp_client.frames import encode_file
 from quadgrasp_client.protocol import FrameInfo, Keys, PlanRequest, check_name
-from quadgrasp_client.session import open_session
+from quadgrasp_client.session import SessionConfigError, open_session
 
 from planner_core.scenes import demo_scene
+from service.process import wait_for_frames
 from tests.conftest import ServiceProcess, free_port
 
 
@@ -64,6 +66,30 @@ def test_a_session_that_cannot_open_says_whether_anything_listens() -> None:
     assert f"{mute_endpoint} accepted a TCP connection" in message
     assert "refused in Zenoh's handshake" in message
     assert "nothing accepts" not in message
+
+
+@pytest.mark.parametrize("timeout_s", [math.nan, math.inf, -1.0, 0.0, 1e12])
+def test_session_timeouts_that_make_no_sense_are_typed_errors(timeout_s: float) -> None:
+    # They were a ValueError or OverflowError traceback from inside the session or the waits
+    # (nan, inf, 1e12), or a wait without end: Zenoh takes a negative connect timeout as none.
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with pytest.raises(QuadgraspError, match="timeout_s must be a finite number"):
+        open_session(connect=[endpoint], connect_timeout_s=timeout_s)
+    with pytest.raises(QuadgraspError, match="timeout_s must be a finite number"):
+        CameraPublisher("cam0", connect=[endpoint], connect_timeout_s=timeout_s)
+    with pytest.raises(QuadgraspError, match="timeout_s must be a finite number"):
+        GraspClient(connect=[endpoint], timeout_s=timeout_s)
+
+
+@pytest.mark.parametrize("endpoint", ["foo", "", "tcp/", "127.0.0.1:7447"])
+def test_an_endpoint_zenoh_cannot_parse_is_a_typed_error(endpoint: str) -> None:
+    # It was zenoh's own ZError, not one of the client's exceptions.
+    with pytest.raises(SessionConfigError, match="not a zenoh endpoint"):
+        open_session(connect=[endpoint], connect_timeout_s=1.0)
+    with pytest.raises(SessionConfigError, match="not a zenoh endpoint"):
+        GraspClient(connect=[endpoint], timeout_s=1.0)
+    with pytest.raises(SessionConfigError, match=r"listen: .* not a zenoh endpoint"):
+        open_session(mode="peer", connect=[], listen=[endpoint], connect_timeout_s=1.0)
 
 
 def test_a_service_that_never_answers_times_out() -> None:
@@ -170,6 +196,91 @@ def test_cli_publish_plan_and_health(service: ServiceProcess, tmp_path: Path) ->
     )
     assert health.returncode == 0, health.stderr
     assert json.loads(health.stdout)["service_id"] == "svc-test"
+
+
+def _cli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
+    """``grasp-client ARGS`` run as a user runs it."""
+    return subprocess.run(
+        [sys.executable, "-m", "quadgrasp_client.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
+
+
+def test_cli_option_values_that_make_no_sense_are_usage_errors(
+    service: ServiceProcess, tmp_path: Path
+) -> None:
+    """Exit 2 with argparse's message naming the option, no traceback: a --timeout that is not
+    a finite number of seconds was a traceback in publish (nan, inf), a session waiting
+    forever (-1, Zenoh's "no timeout"), or an OverflowError traceback in the waits (1e12);
+    an endpoint Zenoh cannot parse was a zenoh.ZError traceback; --count 0 or -3 and --fps -5
+    or nan published nothing or unpaced, with exit 0."""
+    png = tmp_path / "part.png"
+    cv2.imwrite(str(png), np.asarray(demo_scene("hexagon").image))
+    at = ["--connect", service.endpoint]
+    pub = ["publish", str(png), "--camera", "cam0"]
+    cases = {
+        "--timeout": [[*pub, *at, "--timeout", t] for t in ("nan", "inf", "-1", "0")]
+        + [[*cmd, *at, "--timeout", "1e12"] for cmd in (["health"], ["plan", "--camera", "c"])],
+        "--connect": [["health", "--connect", "foo"], [*pub, "--connect", ""]],
+        "--count": [[*pub, *at, "--count", n] for n in ("0", "-3")],
+        "--fps": [[*pub, *at, "--fps", f] for f in ("-5", "nan")],
+    }  # fmt: skip
+    for option, runs in cases.items():
+        for args in runs:
+            out = _cli(*args, timeout=30)
+            assert out.returncode == 2, (args, out.stdout, out.stderr)
+            assert "Traceback" not in out.stderr, (args, out.stderr)
+            assert f"error: argument {option}: expected" in out.stderr, (args, out.stderr)
+            assert "published" not in out.stdout, (args, out.stdout)
+
+
+def test_cli_request_mistakes_are_reported_before_the_session_opens(tmp_path: Path) -> None:
+    """Nothing listens at the endpoint: a mistake in the request itself is still what the
+    user is told, at once (it was reported only after the session had failed to open, as
+    "cannot open a zenoh session", hiding the mistake behind the endpoint)."""
+    not_an_image = tmp_path / "notes.txt"
+    not_an_image.write_text("hello")
+    at = ["--connect", f"tcp/127.0.0.1:{free_port()}", "--timeout", "10"]
+    cases = [
+        (["plan", "--camera", "cam0", "--gripper", "max_opening_px"], "--gripper takes NAME=VALUE"),
+        (["plan", "--camera", "cam0", "--gripper", "=5"], "--gripper takes NAME=VALUE, got '=5'"),
+        (["plan", "--camera", "cam0", "--near-px", "nan", "1"], "must be finite numbers"),
+        (["plan", "--camera", "cam0", "--top-k", "0"], "request.top_k"),
+        (["plan", "--camera", "a/b"], "invalid camera name 'a/b'"),
+        (["plan", "--camera", "cam0", "--image", str(tmp_path / "missing.png")],
+         "cannot read the image"),
+        (["health", "--service-id", "a/b"], "invalid service name 'a/b'"),
+        (["publish", str(tmp_path / "missing.png"), "--camera", "cam0"],
+         "missing.png: no such file or folder"),
+        (["publish", str(not_an_image), "--camera", "cam0"], "only .png, .jpg and .jpeg files"),
+    ]  # fmt: skip
+    for args, message in cases:
+        out = _cli(*args, *at)
+        assert out.returncode == 2, (args, out.stderr)
+        assert message in out.stderr, (args, out.stderr)
+        assert "cannot open a zenoh session" not in out.stderr, (args, out.stderr)
+        assert "Traceback" not in out.stderr, (args, out.stderr)
+
+
+def test_cli_publish_exits_once_the_last_frame_is_sent(
+    service: ServiceProcess, tmp_path: Path
+) -> None:
+    """At 0.05 frames a second one file is sent and publish exits, the frame delivered (it
+    slept one more frame period, 20 s, after the last frame before exiting)."""
+    png = tmp_path / "part.png"
+    cv2.imwrite(str(png), np.asarray(demo_scene("hexagon").image))
+    t0 = time.monotonic()
+    out = _cli("publish", str(png), "--camera", "cam0", "--connect", service.endpoint,
+               "--fps", "0.05")  # fmt: skip
+    took = time.monotonic() - t0
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines() == ["published part.png frame_id=0"]
+    assert took < 15, f"publish took {took:.1f} s"
+    with GraspClient(connect=[service.endpoint], timeout_s=10) as client:
+        assert wait_for_frames(client, 1)
 
 
 def test_a_query_no_instance_takes_ends_with_a_typed_timeout_that_says_so(

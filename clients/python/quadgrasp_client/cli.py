@@ -6,11 +6,13 @@
     grasp-client publish DIR_OR_FILE --camera cam0 [--fps 10] [--loop] [--count N]
     grasp-client health [--service-id ID]
 
-Common options: ``--cell cell0 --connect tcp/127.0.0.1:7447 --mode client --timeout 5``;
-for a secured cell (docs/security.md) ``--connect tls/HOST:PORT --tls-root-ca CA.pem
-[--tls-cert CERT.pem --tls-key KEY.pem] [--user NAME --password-file FILE]``.
-Exit codes: 0 ok, 1 planned but no grasp, 2 bad usage or input, 3 service error, 4 timeout or
-no service.
+Common options: ``--cell cell0 --prefix quadgrasp --connect tcp/127.0.0.1:7447 --mode client
+--timeout 5`` (seconds > 0: bounds opening the session, waiting for a service and each
+reply); for a secured cell (docs/security.md) ``--connect tls/HOST:PORT --tls-root-ca
+CA.pem [--tls-cert CERT.pem --tls-key KEY.pem] [--user NAME --password-file FILE]``.
+Exit codes: 0 ok, 1 planned but no grasp, 2 bad usage or input (also a Zenoh session that
+cannot open: an endpoint that cannot be reached, or a refused login), 3 service error,
+4 timeout or no service.
 """
 
 from __future__ import annotations
@@ -31,12 +33,69 @@ from quadgrasp_client.errors import (
     ServiceError,
     ServiceUnavailable,
 )
-from quadgrasp_client.protocol import PartSelector
+from quadgrasp_client.frames import encode_file
+from quadgrasp_client.protocol import PartSelector, PlanRequest, check_name
 from quadgrasp_client.publisher import CameraPublisher
 from quadgrasp_client.results import PlanReply
-from quadgrasp_client.session import DEFAULT_ENDPOINT, Credentials, TlsClientSettings
+from quadgrasp_client.session import (
+    DEFAULT_ENDPOINT,
+    MAX_TIMEOUT_S,
+    Credentials,
+    SessionConfigError,
+    TlsClientSettings,
+    check_endpoints,
+    checked_timeout,
+)
 
 _IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg"}
+
+
+def _timeout(text: str) -> float:
+    """``--timeout``: seconds, a finite number > 0 (as the client takes them)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    try:
+        return checked_timeout("--timeout", value)
+    except QuadgraspError:
+        raise argparse.ArgumentTypeError(
+            f"expected a finite number of seconds > 0 and at most {MAX_TIMEOUT_S:.0f}, got {text!r}"
+        ) from None
+
+
+def _fps(text: str) -> float:
+    """``--fps``: frames a second, a finite number >= 0 (0: as fast as they can be sent)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(
+            f"expected frames a second, a number >= 0 (0: unpaced), got {text!r}"
+        )
+    return value
+
+
+def _count(text: str) -> int:
+    """``--count``: a whole number of frames >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a number of frames >= 1, got {text!r}")
+    return value
+
+
+def _endpoint(text: str) -> str:
+    """``--connect``: an endpoint Zenoh can parse (``tcp/HOST:PORT``, ``tls/HOST:PORT``)."""
+    try:
+        return check_endpoints("--connect", [text])[0]
+    except SessionConfigError:
+        raise argparse.ArgumentTypeError(
+            f"expected a zenoh endpoint PROTOCOL/ADDRESS, e.g. {DEFAULT_ENDPOINT}, got {text!r}"
+        ) from None
 
 
 def add_security_arguments(parser: argparse.ArgumentParser) -> None:
@@ -89,16 +148,18 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument(
         "--connect",
         action="append",
+        type=_endpoint,
         metavar="ENDPOINT",
         help=f"zenoh endpoint, repeatable (default {DEFAULT_ENDPOINT})",
     )
     common.add_argument("--mode", choices=["client", "peer"], default="client")
     common.add_argument(
         "--timeout",
-        type=float,
+        type=_timeout,
         default=5.0,
         metavar="S",
-        help="seconds to wait for a service and for each reply (default 5)",
+        help="seconds to wait for the session to open, for a service and for each reply "
+        "(default 5)",
     )
     add_security_arguments(common)
     p = argparse.ArgumentParser(
@@ -135,11 +196,13 @@ def build_parser() -> argparse.ArgumentParser:
     pub = sub.add_parser("publish", parents=[common], help="publish image files as frames")
     pub.add_argument("source", type=Path, help="a PNG/JPEG file or a folder of them")
     pub.add_argument("--camera", required=True)
-    pub.add_argument("--fps", type=float, default=10.0)
+    pub.add_argument(
+        "--fps", type=_fps, default=10.0, help="frames a second (default 10; 0: unpaced)"
+    )
     pub.add_argument("--loop", action="store_true", help="repeat the files forever")
     pub.add_argument(
         "--count",
-        type=int,
+        type=_count,
         help="stop after this many frames (without --loop, each file is sent once at most)",
     )
     health = sub.add_parser("health", parents=[common], help="print a service's health")
@@ -147,14 +210,13 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _part(args: argparse.Namespace) -> int | PartSelector | None:
-    """The part selector the options give (at most one of them)."""
+def _part(args: argparse.Namespace) -> PartSelector | None:
+    """The part selector the options give (at most one of them; ProtocolError if invalid)."""
     for kind in ("near_px", "near_mm", "roi_px", "roi_mm"):
         value = getattr(args, kind)
         if value is not None:
             return PartSelector(kind, tuple(value))
-    part: int | None = args.part
-    return part
+    return PartSelector.of(args.part)
 
 
 def _gripper(sizes: list[str]) -> dict[str, float]:
@@ -163,7 +225,7 @@ def _gripper(sizes: list[str]) -> dict[str, float]:
     for item in sizes:
         name, sep, value = item.partition("=")
         try:
-            if not sep:
+            if not sep or not name.strip():
                 raise ValueError(item)
             out[name.strip()] = float(value)
         except ValueError as exc:
@@ -199,14 +261,19 @@ def _summary(reply: PlanReply) -> str:
 
 
 def _files(source: Path) -> list[Path]:
-    """The image files to publish, sorted."""
+    """The image files to publish, sorted (ProtocolError if there are none)."""
     if source.is_dir():
-        files = sorted(p for p in source.iterdir() if p.suffix.lower() in _IMAGE_SUFFIXES)
-    else:
-        files = [source]
-    if not files or not all(f.is_file() for f in files):
-        raise ProtocolError(f"{source}: no PNG or JPEG files found")
-    return files
+        files = sorted(
+            p for p in source.iterdir() if p.suffix.lower() in _IMAGE_SUFFIXES and p.is_file()
+        )
+        if not files:
+            raise ProtocolError(f"{source}: no PNG or JPEG files found in this folder")
+        return files
+    if not source.exists():
+        raise ProtocolError(f"{source}: no such file or folder")
+    if source.suffix.lower() not in _IMAGE_SUFFIXES:
+        raise ProtocolError(f"{source}: only .png, .jpg and .jpeg files can be sent")
+    return [source]
 
 
 def _publish(
@@ -234,13 +301,32 @@ def _publish(
             for f in files:
                 if args.count is not None and sent >= args.count:
                     return 0
+                if sent:  # pace the frames; none is waited for after the last one
+                    next_t += period
+                    time.sleep(max(0.0, next_t - time.monotonic()))
                 info = cam.publish_file(f)
                 sent += 1
                 print(f"published {f.name} frame_id={info.frame_id}", flush=True)
-                next_t += period
-                time.sleep(max(0.0, next_t - time.monotonic()))
             if not args.loop:
                 return 0
+
+
+def _client(
+    args: argparse.Namespace,
+    connect: list[str],
+    tls: TlsClientSettings | None,
+    credentials: Credentials | None,
+) -> GraspClient:
+    """The client the common options ask for."""
+    return GraspClient(
+        args.cell,
+        connect=connect,
+        mode=args.mode,
+        prefix=args.prefix,
+        timeout_s=args.timeout,
+        tls=tls,
+        credentials=credentials,
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -252,25 +338,28 @@ def main(argv: Sequence[str] | None = None) -> int:
         tls, credentials = security_from_args(parser, args)
         if args.command == "publish":
             return _publish(args, connect, tls, credentials)
-        with GraspClient(
-            args.cell,
-            connect=connect,
-            mode=args.mode,
-            prefix=args.prefix,
-            timeout_s=args.timeout,
-            tls=tls,
-            credentials=credentials,
-        ) as client:
-            if args.command == "health":
+        if args.command == "health":
+            if args.service_id is not None:  # checked before waiting for the session
+                check_name("service", args.service_id)
+            with _client(args, connect, tls, credentials) as client:
                 print(json.dumps(client.health(args.service_id), indent=2))
                 return 0
+        # The request is checked before the session opens: a mistake in it is reported at
+        # once, not after waiting for an endpoint that may not answer.
+        part, gripper = _part(args), _gripper(args.gripper)
+        PlanRequest(
+            camera=args.camera, frame_id=args.frame_id, part=part, gripper=gripper, top_k=args.top_k
+        ).to_json()
+        if args.image is not None:
+            encode_file(args.image)
+        with _client(args, connect, tls, credentials) as client:
             reply = client.plan(
                 args.camera,
                 image=args.image,
                 frame_id=args.frame_id,
-                part=_part(args),
+                part=part,
                 top_k=args.top_k,
-                gripper=_gripper(args.gripper),
+                gripper=gripper,
             )
             print(json.dumps(reply.raw, indent=2) if args.json else _summary(reply))
             return 0 if reply.status == "ok" else 1

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import math
 import threading
 import time
 import uuid
@@ -26,7 +25,6 @@ from quadgrasp_client.errors import (
     Busy,
     GraspTimeout,
     ProtocolError,
-    QuadgraspError,
     ServiceUnavailable,
     service_error,
 )
@@ -46,6 +44,7 @@ from quadgrasp_client.session import (
     Credentials,
     Mode,
     TlsClientSettings,
+    checked_timeout,
     open_session,
 )
 
@@ -76,7 +75,7 @@ class _ClientCore:
         credentials: Credentials | None = None,
     ) -> None:
         self.keys = Keys(cell, prefix)
-        self.timeout_s = _checked_timeout(timeout_s)
+        self.timeout_s = checked_timeout("timeout_s", timeout_s)
         self._own_session = session is None
         self._session = session or open_session(
             mode=mode,
@@ -143,7 +142,7 @@ class _ClientCore:
     def _timeout(self, timeout_s: float | None) -> float:
         """A call's timeout: the client's default, or ``timeout_s`` checked as the
         constructor checks it."""
-        return self.timeout_s if timeout_s is None else _checked_timeout(timeout_s)
+        return self.timeout_s if timeout_s is None else checked_timeout("timeout_s", timeout_s)
 
     def services(self) -> list[str]:
         """The service ids currently alive for the cell, sorted."""
@@ -267,18 +266,6 @@ class _ClientCore:
         finally:
             if self._own_session:
                 self._session.close()
-
-
-def _checked_timeout(timeout_s: object) -> float:
-    """``timeout_s`` as a float if it is a finite number of seconds > 0, else QuadgraspError."""
-    if (
-        not isinstance(timeout_s, int | float)
-        or isinstance(timeout_s, bool)
-        or not math.isfinite(timeout_s)
-        or timeout_s <= 0
-    ):
-        raise QuadgraspError(f"timeout_s must be a finite number of seconds > 0, got {timeout_s!r}")
-    return float(timeout_s)
 
 
 def ended_without_reply(what: str, timeout_s: float) -> GraspTimeout:

@@ -8,7 +8,9 @@ authentication (:class:`Credentials`); see ``docs/security.md``.
 from __future__ import annotations
 
 import json
+import math
 import socket
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,10 +22,45 @@ from quadgrasp_client.errors import QuadgraspError
 
 Mode = Literal["peer", "client"]
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+MAX_TIMEOUT_S = float(threading.TIMEOUT_MAX)
+"""The longest timeout (s) a wait can have: Python's threading limit, ~292 years."""
 
 
 class SessionConfigError(QuadgraspError, ValueError):
-    """The TLS settings or credentials of a session are unusable (the message names which)."""
+    """The endpoints, TLS settings or credentials of a session are unusable (the message
+    names which)."""
+
+
+def checked_timeout(name: str, value: object) -> float:
+    """``value`` as a float if it is a finite number of seconds > 0 and at most
+    :data:`MAX_TIMEOUT_S`, else QuadgraspError naming ``name``."""
+    if (
+        not isinstance(value, int | float)
+        or isinstance(value, bool)
+        or not math.isfinite(value)
+        or not 0 < value <= MAX_TIMEOUT_S
+    ):
+        raise QuadgraspError(
+            f"{name} must be a finite number of seconds > 0 (at most {MAX_TIMEOUT_S:.0f}), "
+            f"got {value!r}"
+        )
+    return float(value)
+
+
+def check_endpoints(kind: str, endpoints: Sequence[str]) -> list[str]:
+    """``endpoints`` as a list if Zenoh can parse every one (``tcp/HOST:PORT``,
+    ``tls/HOST:PORT``, ...), else SessionConfigError naming ``kind`` and the endpoint."""
+    if isinstance(endpoints, str) or not all(isinstance(e, str) for e in endpoints):
+        raise SessionConfigError(f"{kind}: expected a list of endpoint strings, got {endpoints!r}")
+    for endpoint in endpoints:
+        try:
+            zenoh.Config().insert_json5("connect/endpoints", json.dumps([endpoint]))
+        except zenoh.ZError as exc:
+            raise SessionConfigError(
+                f"{kind}: {endpoint!r} is not a zenoh endpoint PROTOCOL/ADDRESS "
+                f"(e.g. {DEFAULT_ENDPOINT}): {exc}"
+            ) from exc
+    return list(endpoints)
 
 
 def pem_file(what: str, path: object) -> Path:
@@ -181,10 +218,15 @@ def zenoh_config(
     Raises
     ------
     QuadgraspError
-        An unknown mode; SessionConfigError when ``tls`` does not fit the endpoints.
+        An unknown mode, or a ``connect_timeout_s`` that is no finite number of seconds > 0;
+        SessionConfigError for an endpoint Zenoh cannot parse, or ``tls`` that does not fit
+        the endpoints.
     """
     if mode not in ("peer", "client"):
         raise QuadgraspError(f"zenoh mode must be 'peer' or 'client', got {mode!r}")
+    connect_timeout_s = checked_timeout("connect_timeout_s", connect_timeout_s)
+    connect = check_endpoints("connect", connect)
+    listen = check_endpoints("listen", listen)
     if tls is not None:
         plain = [e for e in connect if not e.startswith("tls/")]
         if plain or not connect:
