@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from service.calibration import FloatArray, TableMapping
+from service.calibration import FloatArray, TableMapping, lens_model
 from service.errors import GraspServiceError
 
 
@@ -149,9 +149,15 @@ def calibrate_board(
     ------
     CalibrationError
         No board found, or a degenerate fit.
+    ConfigError
+        A bad ``camera_matrix``, ``dist_coeffs`` or ``frame`` (or a fit the mapping refuses).
     """
     if not (math.isfinite(square_mm) and square_mm > 0):
         raise CalibrationError(f"square_mm must be a positive number, got {square_mm!r}")
+    # The lens model is checked first: OpenCV would fail on a bad one with its own assertion.
+    lens = None if camera_matrix is None else lens_model(camera_matrix, dist_coeffs)
+    if lens is None and dist_coeffs is not None:
+        raise CalibrationError("dist_coeffs need camera_matrix")
     corners = find_corners(image, board)
     rows, cols = corners.shape[:2]
     jj, ii = np.meshgrid(np.arange(cols), np.arange(rows))
@@ -159,16 +165,13 @@ def calibrate_board(
     mm = np.stack([jj * square_mm + origin_mm[0], ii * square_mm + origin_mm[1]], axis=-1)
     mm = mm.astype(np.float64)
     px = corners.reshape(-1, 2)
-    if camera_matrix is None:
-        if dist_coeffs is not None:
-            raise CalibrationError("dist_coeffs need camera_matrix")
+    if lens is None:
         h, _ = cv2.findHomography(px, mm.reshape(-1, 2), 0)
         if h is None:
             raise CalibrationError("the corners do not determine a homography")
         mapping = TableMapping(np.asarray(h, np.float64), frame=frame)
     else:
-        k = np.asarray(camera_matrix, np.float64)
-        d = None if dist_coeffs is None else np.asarray(dist_coeffs, np.float64)
+        k, d = lens
         obj = np.column_stack([mm.reshape(-1, 2), np.zeros(len(px))])
         ok, rvec, tvec = cv2.solvePnP(obj, px, k, d, flags=cv2.SOLVEPNP_ITERATIVE)
         if not ok:

@@ -3,47 +3,120 @@
 Finds the checkerboard, fits the mapping, prints the reprojection error and writes the
 ``[cameras.NAME]`` snippet for the service TOML (to stdout, or ``--out FILE``; with ``--json``
 stdout carries the figures as JSON and the snippet goes only to ``--out``).
+
+Exit codes: 0 on success; 1 when the image cannot be read, no board of that size is found in
+it, the fit is unusable or the snippet cannot be written; 2 on bad options (the usage, then a
+one-line ``error:`` naming the option).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import cv2
 import numpy as np
+from quadgrasp_client.errors import ProtocolError
+from quadgrasp_client.protocol import check_name
 
 from service.board import BoardCalibration, CalibrationError, calibrate_board, parse_board
+from service.calibration import lens_model
 from service.errors import ConfigError
+
+# Options taking a list of numbers that may start with a minus sign (``--origin -100,-50``,
+# ``--dist -0.2,0.05,0,0``), which argparse would otherwise read as an unknown option.
+_NUMBER_LIST_OPTIONS = ("--origin", "--camera-matrix", "--dist")
 
 
 def _floats(text: str, n: int | None = None) -> list[float]:
-    """``"1,2,3"`` -> [1.0, 2.0, 3.0] (exactly ``n`` values if given)."""
+    """``"1,2,3"`` -> [1.0, 2.0, 3.0] (finite; exactly ``n`` values if given)."""
     try:
         values = [float(v) for v in text.split(",")]
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from exc
     if n is not None and len(values) != n:
         raise argparse.ArgumentTypeError(f"expected {n} comma-separated numbers, got {text!r}")
+    if not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"expected finite numbers, got {text!r}")
     return values
+
+
+def _board(text: str) -> tuple[int, int]:
+    """``--board``: :func:`parse_board`, with its message (argparse drops a ValueError's)."""
+    try:
+        return parse_board(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+
+
+def _square_mm(text: str) -> float:
+    """``--square-mm``: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a number of mm > 0, got {text!r}")
+    return value
+
+
+def _name(kind: str) -> Callable[[str], str]:
+    """An argparse type checking a camera or frame name (``[A-Za-z0-9_-]+``)."""
+
+    def parse(text: str) -> str:
+        try:
+            return check_name(kind, text)
+        except ProtocolError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from exc
+
+    return parse
+
+
+def _joined_number_lists(argv: Sequence[str]) -> list[str]:
+    """``--origin -100,-50`` -> ``--origin=-100,-50`` for the options taking number lists."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        arg = argv[i]
+        if arg == "--":
+            out += argv[i:]
+            break
+        value = argv[i + 1] if i + 1 < len(argv) else ""
+        if arg in _NUMBER_LIST_OPTIONS and value.startswith("-"):
+            try:
+                [float(v) for v in value.split(",")]
+            except ValueError:
+                pass
+            else:
+                out.append(f"{arg}={value}")
+                i += 2
+                continue
+        out.append(arg)
+        i += 1
+    return out
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface."""
-    p = argparse.ArgumentParser(prog="grasp-calibrate", description=__doc__)
+    p = argparse.ArgumentParser(
+        prog="grasp-calibrate",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("image", type=Path, help="image of a checkerboard lying flat on the table")
     p.add_argument(
         "--board",
         required=True,
-        type=parse_board,
+        type=_board,
         metavar="COLSxROWS",
         help="inner corners, e.g. 7x7",
     )
     p.add_argument(
-        "--square-mm", required=True, type=float, metavar="S", help="side of one square, mm"
+        "--square-mm", required=True, type=_square_mm, metavar="S", help="side of one square, mm"
     )
     p.add_argument(
         "--origin",
@@ -53,8 +126,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="table coordinates of the board's origin corner (the inner corner "
         "nearest the image's bottom-left), mm; default 0,0",
     )
-    p.add_argument("--camera", default="cam0", help="camera name for the snippet (default cam0)")
-    p.add_argument("--frame", default="table", help="table frame name (default table)")
+    p.add_argument(
+        "--camera",
+        default="cam0",
+        type=_name("camera"),
+        help="camera name for the snippet (default cam0)",
+    )
+    p.add_argument(
+        "--frame", default="table", type=_name("frame"), help="table frame name (default table)"
+    )
     p.add_argument(
         "--camera-matrix",
         type=lambda s: _floats(s, 4),
@@ -65,7 +145,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--dist",
         type=_floats,
         metavar="K1,K2,P1,P2[,K3]",
-        help="distortion coefficients of that lens (needs --camera-matrix)",
+        help="distortion coefficients of that lens, OpenCV order: 4, 5, 8, 12 or 14 "
+        "(needs --camera-matrix)",
     )
     p.add_argument("--out", type=Path, help="write the TOML snippet here instead of stdout")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
@@ -83,16 +164,28 @@ def snippet(cal: BoardCalibration, camera: str) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``grasp-calibrate``; exit code 0 on success, 1 on failure, 2 on usage."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(_joined_number_lists(sys.argv[1:] if argv is None else argv))
+    k = None
+    if args.camera_matrix is not None:
+        fx, fy, cx, cy = args.camera_matrix
+        k = [[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]
+        try:
+            lens_model(k, args.dist)
+        except ConfigError as exc:
+            if exc.where == "dist_coeffs":
+                parser.error(
+                    "argument --dist: expected 4, 5, 8, 12 or 14 coefficients, "
+                    f"got {len(args.dist)}"
+                )
+            parser.error(f"argument --camera-matrix: FX and FY must be > 0, got {fx:g}, {fy:g}")
+    elif args.dist is not None:
+        parser.error("argument --dist: needs --camera-matrix")
     read = cv2.imread(str(args.image), cv2.IMREAD_GRAYSCALE)
     if read is None:
         print(f"grasp-calibrate: cannot read an image from {args.image}", file=sys.stderr)
         return 1
     image = np.asarray(read, np.uint8)
-    k = None
-    if args.camera_matrix is not None:
-        fx, fy, cx, cy = args.camera_matrix
-        k = [[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]
     try:
         cal = calibrate_board(
             image,
@@ -104,8 +197,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             frame=args.frame,
         )
         text = snippet(cal, args.camera)
-    except (CalibrationError, ConfigError) as exc:
+    except CalibrationError as exc:
         print(f"grasp-calibrate: {exc}", file=sys.stderr)
+        return 1
+    except ConfigError as exc:  # the options are checked above: the fit itself is unusable
+        print(
+            f"grasp-calibrate: the fitted mapping is unusable ({exc.where}): {exc.problem}",
+            file=sys.stderr,
+        )
         return 1
     figures = {
         "corners": int(cal.corners_px.shape[0] * cal.corners_px.shape[1]),
@@ -115,7 +214,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         "px_per_mm_at_centre": cal.mapping.px_per_mm_at(cal.corners_px.reshape(-1, 2).mean(axis=0)),
     }
     if args.out is not None:
-        args.out.write_text(text)
+        try:
+            args.out.write_text(text)
+        except OSError as exc:
+            print(
+                f"grasp-calibrate: cannot write {args.out}: {exc.strerror or exc}", file=sys.stderr
+            )
+            return 1
     if args.json:
         print(json.dumps(figures))
         return 0

@@ -73,6 +73,53 @@ def _coefficients(value: Any) -> FloatArray:
         raise ConfigError("dist_coeffs", f"must be numbers: {exc}") from exc
 
 
+def lens_model(camera_matrix: Any, dist_coeffs: Any = None) -> tuple[FloatArray, FloatArray]:
+    """A checked lens model: K (3, 3) and its distortion coefficients (N,) (five zeros when
+    ``dist_coeffs`` is None); ConfigError naming ``camera_matrix`` or ``dist_coeffs``."""
+    k = _intrinsics(camera_matrix)
+    d = np.zeros(5) if dist_coeffs is None else _coefficients(dist_coeffs)
+    if d.ndim != 1 or d.size not in (4, 5, 8, 12, 14):
+        raise ConfigError("dist_coeffs", f"must have 4, 5, 8, 12 or 14 values, got {d}")
+    return k, _matrix("dist_coeffs", d, d.shape)
+
+
+def _toml(value: Any) -> str:
+    """A configuration value as the file spells it (``true``, ``"1"``), for messages."""
+    return json.dumps(value, default=str)
+
+
+def _check_toml_array(owner: str, value: Any, shape: tuple[int | None, ...]) -> None:
+    """ConfigError unless a configuration value is lists nested as ``shape`` (None: any
+    length) of numbers. Stricter than numpy, which reads ``true`` and ``"1"`` as numbers."""
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+
+    def fits(v: Any, sh: tuple[int | None, ...]) -> bool:
+        if not sh:
+            return not isinstance(v, list | tuple)
+        ok = isinstance(v, list | tuple) and sh[0] in (None, len(v))
+        return ok and all(fits(item, sh[1:]) for item in v)
+
+    def leaves(v: Any) -> list[Any]:
+        return [x for item in v for x in leaves(item)] if isinstance(v, list | tuple) else [v]
+
+    if not fits(value, shape):
+        if shape == (None,):
+            raise ConfigError(owner, f"must be a list of numbers, got {_toml(value)}")
+        rows = f"{shape[0]} lists of {shape[1]} numbers" if len(shape) == 2 else ""
+        what = rows or f"a list of {shape[0]} numbers"
+        raise ConfigError(owner, f"must have shape {shape} ({what}), got {_toml(value)}")
+    for leaf in leaves(value):
+        if isinstance(leaf, bool | np.bool_) or not isinstance(leaf, int | float | np.number):
+            raise ConfigError(owner, f"must hold numbers only, got {_toml(leaf)} in {_toml(value)}")
+
+
+def _singular(h: FloatArray) -> bool:
+    """Whether a finite 3x3 homography is (numerically) singular."""
+    det = float(np.linalg.det(h))
+    return not math.isfinite(det) or abs(det) < 1e-12 * max(float(np.abs(h).max()), 1.0) ** 3
+
+
 def _points(points: Any) -> FloatArray:
     """(N, 2) float64 from anything array-like of points."""
     return np.asarray(points, np.float64).reshape(-1, 2)
@@ -107,7 +154,7 @@ class TableMapping:
     def __post_init__(self) -> None:
         h = _matrix("table_from_image", self.table_from_image, (3, 3))
         det = float(np.linalg.det(h))
-        if not math.isfinite(det) or abs(det) < 1e-12 * max(float(np.abs(h).max()), 1.0) ** 3:
+        if _singular(h):
             raise ConfigError("table_from_image", "is singular: it must map pixels onto a plane")
         if h[2, 2] == 0.0:
             raise ConfigError("table_from_image", "its last element must not be 0")
@@ -127,11 +174,9 @@ class TableMapping:
             if self.dist_coeffs is not None:
                 raise ConfigError("dist_coeffs", "needs camera_matrix")
         else:
-            object.__setattr__(self, "camera_matrix", _intrinsics(self.camera_matrix))
-            d = np.zeros(5) if self.dist_coeffs is None else _coefficients(self.dist_coeffs)
-            if d.ndim != 1 or d.size not in (4, 5, 8, 12, 14):
-                raise ConfigError("dist_coeffs", f"must have 4, 5, 8, 12 or 14 values, got {d}")
-            object.__setattr__(self, "dist_coeffs", _matrix("dist_coeffs", d, d.shape))
+            k, d = lens_model(self.camera_matrix, self.dist_coeffs)
+            object.__setattr__(self, "camera_matrix", k)
+            object.__setattr__(self, "dist_coeffs", d)
         try:
             check_name("frame", self.frame)
         except ProtocolError as exc:
@@ -175,8 +220,11 @@ class TableMapping:
             raise ConfigError(
                 "camera_from_table", "puts the camera below the table (Z must point to it)"
             )
+        table_from_image = np.asarray(np.linalg.inv(image_from_table), np.float64)
+        if _singular(table_from_image):  # the pose's fault, not a table_from_image given
+            raise ConfigError("camera_from_table", "the camera sees the table plane edge-on")
         return TableMapping(
-            np.asarray(np.linalg.inv(image_from_table), np.float64),
+            table_from_image,
             camera_matrix=k,
             dist_coeffs=None if dist_coeffs is None else _coefficients(dist_coeffs),
             pose=(rvec, tvec),
@@ -194,6 +242,15 @@ class TableMapping:
         unknown = given - homography - model - {"dist_coeffs"}
         if unknown:
             raise ConfigError(owner, f"unknown keys {sorted(unknown)}")
+        shapes: dict[str, tuple[int | None, ...]] = {
+            "table_from_image": (3, 3),
+            "camera_matrix": (3, 3),
+            "dist_coeffs": (None,),
+            "camera_from_table_rvec": (3,),
+            "camera_from_table_tvec_mm": (3,),
+        }
+        for key in sorted(given):
+            _check_toml_array(f"{owner}.{key}", data[key], shapes[key])
         try:
             if given == homography:
                 return TableMapping(

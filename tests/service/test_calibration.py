@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from pathlib import Path
@@ -98,6 +99,127 @@ def test_cli_reports_a_missing_board(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert calibrate_main([str(blank), "--board", "7x7", "--square-mm", "20"]) == 1
     assert "no 7x7 checkerboard" in capsys.readouterr().err
     assert calibrate_main([str(tmp_path / "none.png"), "--board", "7x7", "--square-mm", "1"]) == 1
+
+
+def test_cli_reports_a_file_that_is_not_an_image(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    text = tmp_path / "board.png"
+    text.write_text("not an image")
+    assert calibrate_main([str(text), "--board", "7x7", "--square-mm", "20"]) == 1
+    assert capsys.readouterr().err.strip() == f"grasp-calibrate: cannot read an image from {text}"
+
+
+@pytest.mark.parametrize("out", ["missing/cam0.toml", "."])
+def test_cli_reports_an_output_it_cannot_write(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], out: str
+) -> None:
+    """A folder that does not exist, or a folder given as the file: exit 1, one line."""
+    argv = [str(CHESSBOARD), "--board", "7x7", "--square-mm", "20", "--out", str(tmp_path / out)]
+    assert calibrate_main(argv) == 1
+    err = capsys.readouterr().err
+    assert err.startswith(f"grasp-calibrate: cannot write {tmp_path / out}: ")
+    assert err.count("\n") == 1
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        (["--board", "7"], "argument --board: board must look like COLSxROWS"),
+        (["--board", "1x7"], "argument --board: a board needs at least 2x2 inner corners"),
+        (["--square-mm", "0"], "argument --square-mm: expected a number of mm > 0, got '0'"),
+        (["--square-mm", "nan"], "argument --square-mm: expected a number of mm > 0"),
+        (["--origin", "nan,1"], "argument --origin: expected finite numbers"),
+        (["--camera", "bad/name"], "argument --camera: invalid camera name 'bad/name'"),
+        (["--frame", "a b"], "argument --frame: invalid frame name 'a b'"),
+        (["--dist", "0,0,0,0"], "argument --dist: needs --camera-matrix"),
+        (
+            ["--camera-matrix", "800,800,100,100", "--dist", "0,0"],
+            "argument --dist: expected 4, 5, 8, 12 or 14 coefficients, got 2",
+        ),
+        (
+            ["--camera-matrix", "-800,800,100,100"],
+            "argument --camera-matrix: FX and FY must be > 0, got -800, 800",
+        ),
+    ],
+)
+def test_cli_refuses_bad_options_with_exit_2(
+    capsys: pytest.CaptureFixture[str], options: list[str], message: str
+) -> None:
+    """A bad option is a usage error (exit 2, the option named), found before any image is
+    read: the image here does not even exist."""
+    argv = ["missing.png", "--board", "7x7", "--square-mm", "20", *options]
+    with pytest.raises(SystemExit) as info:
+        calibrate_main(argv)
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert f"grasp-calibrate: error: {message}" in err
+    assert "Traceback" not in err
+
+
+def test_cli_takes_negative_origin_and_distortion(tmp_path: Path) -> None:
+    """``--origin -100,-50`` and ``--dist -0.25,...`` as written (argparse alone would take a
+    value starting with a minus sign for an option)."""
+    truth = overhead_camera(
+        tilt_rad=(0.12, -0.08),
+        yaw_rad=0.25,
+        dist_coeffs=(-0.25, 0.08, 0.001, -0.001, 0.0),
+        look_at_mm=BOARD_CENTRE_MM,
+    )
+    image = tmp_path / "board.png"
+    cv2.imwrite(str(image), render(board_shader(COLS, ROWS, SQUARE_MM), truth, supersample=2))
+    k = truth.camera_matrix
+    assert k is not None
+    out = tmp_path / "cam.toml"
+    argv = [str(image), "--board", f"{COLS}x{ROWS}", "--square-mm", str(SQUARE_MM)]
+    argv += ["--origin", "-100,-50", "--out", str(out)]
+    argv += ["--camera-matrix", f"{k[0, 0]},{k[1, 1]},{k[0, 2]},{k[1, 2]}"]
+    argv += ["--dist", "-0.25,0.08,0.001,-0.001,0"]
+    assert calibrate_main(argv) == 0
+    found = ServiceConfig.load(out).cameras["cam0"]
+    assert found.dist_coeffs is not None
+    np.testing.assert_allclose(found.dist_coeffs, [-0.25, 0.08, 0.001, -0.001, 0.0])
+    mm = np.array([[0.0, 0.0], [175.0, 125.0]])
+    np.testing.assert_allclose(found.to_table(truth.to_image(mm)), mm - [100.0, 50.0], atol=0.2)
+
+
+def test_cli_known_scale_and_grasp_width(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A camera 500 mm straight above the board with f = 800 px sees 1.6 px/mm: the figure
+    printed, and a grasp 80 mm wide on the table is 80 mm through the written snippet."""
+    truth = overhead_camera(height_mm=500.0, focal_px=800.0, look_at_mm=BOARD_CENTRE_MM)
+    image = tmp_path / "board.png"
+    cv2.imwrite(str(image), render(board_shader(COLS, ROWS, SQUARE_MM), truth, supersample=3))
+    out = tmp_path / "cam.toml"
+    argv = [str(image), "--board", f"{COLS}x{ROWS}", "--square-mm", str(SQUARE_MM)]
+    assert calibrate_main([*argv, "--out", str(out), "--json"]) == 0
+    figures = json.loads(capsys.readouterr().out)
+    assert figures["corners"] == COLS * ROWS
+    assert figures["px_per_mm_at_centre"] == pytest.approx(1.6, rel=1e-3)
+    found = ServiceConfig.load(out).cameras["cam0"]
+    centre = np.asarray(BOARD_CENTRE_MM)
+    for angle in (0.3, 1.2, 2.5):
+        half = 40.0 * np.array([math.cos(angle), math.sin(angle)])
+        p1, p2 = truth.to_image([centre - half, centre + half])
+        g = found.grasp_in_table({"p1": p1.tolist(), "p2": p2.tolist()})
+        assert g["width_mm"] == pytest.approx(80.0, abs=0.05)
+        assert g["angle_rad"] == pytest.approx(angle, abs=1e-3)
+        np.testing.assert_allclose(g["center_mm"], centre, atol=0.05)
+
+
+def test_calibrate_board_checks_the_lens_model_first() -> None:
+    """A wrong count of distortion coefficients is a ConfigError naming it, not an OpenCV
+    assertion (and it is found before the board is looked for)."""
+    k = [[800.0, 0.0, 320.0], [0.0, 800.0, 240.0], [0.0, 0.0, 1.0]]
+    with pytest.raises(ConfigError, match=r"dist_coeffs.*4, 5, 8, 12 or 14"):
+        calibrate_board(
+            np.zeros((50, 50), np.uint8),
+            board=(7, 7),
+            square_mm=20.0,
+            camera_matrix=k,
+            dist_coeffs=[0.1, 0.0, 0.0, 0.0, 0.0, 0.0],
+        )
 
 
 def test_parse_board() -> None:
@@ -220,6 +342,46 @@ def test_grasp_in_table_angle_is_about_the_table_normal() -> None:
         ),
         ({"table_from_image": [[1, 0, 0], [0, -1, 0], [0, 0, 1]], "frame": "a/b"}, "frame"),
         ({"table_from_image": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}, "left-handed"),
+        # numpy reads true and "1" as numbers; a configuration must not
+        (
+            {"table_from_image": [[True, 0, 0], [0, -1, 0], [0, 0, 1]]},
+            r"cameras\.cam0\.table_from_image.*numbers only, got true",
+        ),
+        (
+            {"table_from_image": [["1", 0, 0], [0, -1, 0], [0, 0, 1]]},
+            r"cameras\.cam0\.table_from_image.*numbers only, got \"1\"",
+        ),
+        (
+            {"table_from_image": [[1, 0, 0], [0, -1, 0], [0, 0]]},
+            r"table_from_image.*shape \(3, 3\) \(3 lists of 3 numbers\)",
+        ),
+        (
+            {
+                "camera_matrix": [[800, 0, 320], [0, 800, 240], [0, 0, 1]],
+                "dist_coeffs": [[0, 0], [0, 0]],
+                "camera_from_table_rvec": [math.pi, 0, 0],
+                "camera_from_table_tvec_mm": [0, 0, 500],
+            },
+            r"cameras\.cam0\.dist_coeffs.*a list of numbers",
+        ),
+        (
+            {
+                "camera_matrix": [[800, 0, 320], [0, 800, 240], [0, 0, 1]],
+                "camera_from_table_rvec": [math.pi, 0, 0],
+                "camera_from_table_tvec_mm": [0, False, 500],
+            },
+            r"cameras\.cam0\.camera_from_table_tvec_mm.*numbers only",
+        ),
+        (
+            # a quarter turn about x: the camera looks along the table (the pose's fault,
+            # not a table_from_image given)
+            {
+                "camera_matrix": [[800, 0, 320], [0, 800, 240], [0, 0, 1]],
+                "camera_from_table_rvec": [1.5708, 0, 0],
+                "camera_from_table_tvec_mm": [0, 0, 500],
+            },
+            r"cameras\.cam0\.camera_from_table\).*edge-on",
+        ),
         (
             {
                 "camera_matrix": [[800, 0, 320], [0, 800, 240], [0, 0, 1]],
@@ -252,6 +414,10 @@ def test_calibrate_refuses_a_bad_square() -> None:
         ),
         ('[cameras."bad/name"]\ntable_from_image = [[1,0,0],[0,-1,0],[0,0,1]]\n', "camera name"),
         ("cameras = 3\n", "tables"),
+        (
+            "[cameras.cam0]\ntable_from_image = [[1,0,0],[0,-1,0],[0,0,true]]\n",
+            r"cameras\.cam0\.table_from_image.*numbers only, got true",
+        ),
     ],
 )
 def test_service_config_refuses_bad_camera_tables(tmp_path: Path, toml: str, match: str) -> None:

@@ -16,6 +16,7 @@ import re
 import shlex
 import shutil
 import subprocess
+import sys
 import tomllib
 from functools import cache
 from pathlib import Path
@@ -213,6 +214,75 @@ def test_service_toml_loads_with_the_service_config(name: str) -> None:
     assert config.zenoh.mode == "client"
     assert config.zenoh.connect == ("tcp/zenohd:7447",)
     assert config.service_id == service_toml(name)["service"]["service_id"]
+
+
+def _check_config(path: Path) -> dict[str, Any]:
+    """``grasp-service --check-config PATH`` (the service's own command, as a user runs it):
+    exit 0, and the configuration in force it prints."""
+    done = subprocess.run(
+        [sys.executable, "-m", "service", "--check-config", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+    )
+    assert done.returncode == 0, done.stderr
+    printed: dict[str, Any] = json.loads(done.stdout)
+    return printed
+
+
+@pytest.mark.parametrize("name", SERVICE_TOMLS)
+def test_mounted_tomls_pass_check_config(name: str) -> None:
+    """What each replica mounts at /etc/quadgrasp/service.toml passes --check-config."""
+    printed = _check_config(mounts(service(name))[CONTAINER_CONFIG])
+    assert printed["service_id"] == REPLICAS[name]
+    assert printed["zenoh"] == {"mode": "client", "listen": [], "connect": ["tcp/zenohd:7447"]}
+
+
+def test_readme_peer_toml_passes_check_config(tmp_path: Path) -> None:
+    """docker/README.md's standalone peer.toml passes --check-config, as a peer listening on
+    the port the image exposes, in the cell the image's health check asks about."""
+    text = (DOCKER / "README.md").read_text("utf-8")
+    (toml,) = re.findall(r"```toml\n(# peer\.toml\n.*?)```", text, flags=re.DOTALL)
+    path = tmp_path / "peer.toml"
+    path.write_text(toml)
+    printed = _check_config(path)
+    assert printed["zenoh"]["mode"] == "peer"
+    assert printed["zenoh"]["listen"] == [f"tcp/0.0.0.0:{instructions('EXPOSE')[0]}"]
+    env = " ".join(instructions("ENV"))
+    assert f"QUADGRASP_CELL={printed['cell']}" in env
+    assert f'-v "$PWD/peer.toml:{CONTAINER_CONFIG}:ro"' in text
+
+
+def test_readme_calibration_snippet_appends_to_the_service_toml(tmp_path: Path) -> None:
+    """docker/README.md's grasp-calibrate run in the image, on a real board photo: its stdout
+    alone is the [cameras.cam0] table, and service.toml with it appended passes
+    --check-config."""
+    skimage_data = pytest.importorskip("skimage.data")
+    board = Path(skimage_data.__file__).parent / "chessboard_GRAY.png"
+    text = (DOCKER / "README.md").read_text("utf-8")
+    (run,) = re.findall(r"^docker run [^\n]*grasp-calibrate[^\n]*\\\n[^\n]*$", text, re.M)
+    argv = shlex.split(run.replace("\\\n", " "))
+    mount = argv[argv.index("-v") + 1]
+    inside = mount.split(":")[1]
+    args = argv[argv.index("quadgrasp:dev") + 1 : argv.index(">")]
+    assert argv[argv.index("--entrypoint") + 1] == "grasp-calibrate"
+    assert service("grasp-service")["image"] == "quadgrasp:dev"
+    assert args[0] == inside
+    done = subprocess.run(
+        [sys.executable, "-m", "service.calibrate_cli", str(board), *args[1:]],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "reprojection error" in done.stderr
+    path = tmp_path / "service.toml"
+    path.write_text((DOCKER / "service.toml").read_text("utf-8") + "\n" + done.stdout)
+    printed = _check_config(path)
+    assert set(printed["cameras"]) == {"cam0"}
+    assert printed["service_id"] == "svc-a"
 
 
 def test_dockerfile() -> None:
