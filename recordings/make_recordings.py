@@ -22,6 +22,7 @@ from planner_core.scenes import demo_scene, make_part, render_scene
 from service.demo import demo_tray
 from service.process import start_service, wait_for_frames
 from service.replay import summary
+from service.sinks.open import session_files
 from service.tabletop import disc_shader, overhead_camera, rectangle_shader, render, union
 
 HERE = Path(__file__).resolve().parent
@@ -113,6 +114,10 @@ def _config(tmp: Path, name: str) -> list[str]:
 def make(name: str, session: object) -> Path:
     """Record one session with the real service."""
     out = HERE / f"{name}.mcap"
+    # A new session replaces the sample (and any rotated part of it): the service would keep
+    # the one it finds as name.<its time>.mcap beside it, as it does for a cell's recording.
+    for old in session_files(out):
+        old.unlink()
     with tempfile.TemporaryDirectory() as tmp:
         svc = start_service(
             "--mcap",

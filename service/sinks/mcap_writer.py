@@ -8,11 +8,12 @@ topic                        schema (encoding)         content
 ``/{camera}/image``          foxglove.RawImage (pb)    the frame: mono8, bgr8 (or bgra8)
 ``/{camera}/image/compressed`` foxglove.CompressedImage instead, when the frame arrived as
                              (pb)                      PNG or JPEG: those very bytes
-``/{camera}/plan/level``     foxglove.ImageAnnotations one message per quadtree level of each
-                             (pb)                      part: the kept windows (LINE_LOOP), the
-                                                       first contacts of its candidates (POINTS,
-                                                       one annotation per :class:`Reason`), a
-                                                       caption
+``/{camera}/plan/level``     foxglove.ImageAnnotations one message per plan, every part's
+                             (pb)                      quadtree levels: the kept windows
+                                                       (LINE_LOOP, lighter per level), the first
+                                                       contacts of the candidates (POINTS, one
+                                                       annotation per :class:`Reason` and batch),
+                                                       a caption above each part
 ``/{camera}/plan/result``    foxglove.ImageAnnotations the chosen grasp of each part: the p1-p2
                              (pb)                      axis (LINE_STRIP), both finger rectangles
                                                        (LINE_LOOP), the cost (text)
@@ -30,14 +31,21 @@ topic                        schema (encoding)         content
 In JSON, numpy arrays are lists and NaN / infinity are ``null``. Points keep the planner's
 convention (x = column, y = row, origin at the *centre* of the top-left pixel); the Foxglove
 annotations are shifted by +0.5 px because Foxglove puts the origin at the top-left pixel's
-*corner*, so the overlays land on the right pixels.
+*corner*, so the overlays land on the right pixels. A text annotation's position is the
+label's *bottom-left* corner (Foxglove's TextAnnotation), so captions sit a line above it.
+The Image panel draws only the latest message of each annotation topic (it "looks back" for
+the last one when seeking, in steps of 100 ms): hence one ``plan/level`` message per plan.
 
 Times. A frame is logged (log_time and publish_time, and its ``timestamp`` field) at its
 capture time ``context.stamp_ns``. Every other message of a bundle is logged at a wall-clock
 time (``time.time_ns()``) taken once when :meth:`McapWriter.write` starts, made strictly
 increasing: each message gets one nanosecond more than the previous one, and a clock step
-backwards never makes a later message older. The annotations' ``timestamp`` field is the
-frame's ``stamp_ns``, so Foxglove's image panel matches them to their frame.
+backwards never makes a later message older. The annotations' ``timestamp`` fields (the
+message's and every annotation's) are the frame's ``stamp_ns``, so Foxglove's Image panel
+matches them to their frame with "sync annotations" on.
+
+The JSON Schemas keep to what Foxglove's JSON Schema reader types (see ``JSON_SCHEMAS``): a
+schema it cannot read makes it drop the whole topic.
 
 Schema source. The Foxglove message types come from ``foxglove-schemas-protobuf`` (the
 protobuf classes Foxglove generates from the definitions behind its documentation, with type
@@ -97,7 +105,6 @@ from planner_core import (
     Grasp,
     Gripper,
     LevelEvent,
-    PartEvent,
     Reason,
 )
 from planner_core.collision import finger_corners
@@ -125,12 +132,43 @@ _LOG_LEVELS = {
 }
 
 # --- JSON Schemas of the quadgrasp channels -------------------------------------------------
+#
+# Foxglove reads a JSON Schema into the datatypes of its topic with @mcap/support's
+# parseJsonSchema (github.com/foxglove/mcap, typescript/support/src/parseJsonSchema.ts), and a
+# channel whose schema it cannot read is dropped whole: "Error in topic ... (channel N)", none
+# of its messages shown. It reads only ``properties`` (an object needs them, ``{}`` will do),
+# and each of them must have one ``type`` of boolean, string, number, integer, object or array,
+# an array's ``items`` one of those but array. A value that may be null or is an array of
+# arrays (points) has no such type: those fields are typed under ``allOf`` instead, which
+# validators apply and Foxglove does not read (its Raw Messages panel shows them all the same).
 
-_POINT = {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2}
+_INT = {"type": "integer"}
+_NUM = {"type": "number"}
+_STR = {"type": "string"}
+_NO_FIELDS: dict[str, Any] = {}  # an object's properties Foxglove is not told about
+_POINT = {"type": "array", "items": _NUM, "minItems": 2, "maxItems": 2}
 _NULLABLE_NUMBERS = {"type": "array", "items": {"type": ["number", "null"]}}
 _NULLABLE_POINTS = {
     "type": "array",
     "items": {"type": "array", "items": {"type": ["number", "null"]}},
+}
+
+
+def _object(
+    properties: dict[str, Any], *, untyped: dict[str, Any] | None = None, **extra: Any
+) -> dict[str, Any]:
+    """An object schema Foxglove reads: ``properties`` it can type, the ``untyped`` ones (null
+    or nested arrays allowed) under ``allOf``."""
+    schema: dict[str, Any] = {"type": "object", **extra, "properties": properties}
+    if untyped:
+        schema["allOf"] = [{"properties": untyped}]
+    return schema
+
+
+_GRASP = {
+    "type": ["object", "null"],
+    "description": "p1, p2, center ([x, y] px), angle_rad, width_px, cost, level, part_index, "
+    "features (curvature, parallelism, com_distance); null: none.",
 }
 
 JSON_SCHEMAS: dict[str, dict[str, Any]] = {
@@ -138,78 +176,109 @@ JSON_SCHEMAS: dict[str, dict[str, Any]] = {
         "title": "quadgrasp.PlanRequest",
         "description": "Where a plan came from: the camera frame and the request (no pixels; "
         "the frame is on /{camera}/image).",
-        "type": "object",
-        "properties": {
-            "camera": {"type": "string"},
-            "frame_id": {"type": "integer", "description": "The camera's frame number."},
-            "stamp_ns": {"type": "integer", "description": "Capture time, ns since the epoch."},
-            "request_id": {"type": ["string", "null"]},
-            "service_id": {"type": ["string", "null"]},
-            "sequence": {"type": "integer", "description": "The plan's sequence number."},
-            "image": {
-                "type": ["object", "null"],
-                "description": "The frame's size (null: no frame, e.g. a refused request).",
-                "properties": {
-                    "width": {"type": "integer"},
-                    "height": {"type": "integer"},
-                    "channels": {"type": "integer"},
+        **_object(
+            {
+                "camera": _STR,
+                "frame_id": {"type": "integer", "description": "The camera's frame number."},
+                "stamp_ns": {"type": "integer", "description": "Capture time, ns since the epoch."},
+                "sequence": {"type": "integer", "description": "The plan's sequence number."},
+                "gripper": _object(
+                    {
+                        "max_opening_px": _NUM,
+                        "finger_width_px": _NUM,
+                        "finger_thickness_px": _NUM,
+                    },
+                    description="The gripper model, image px.",
+                    additionalProperties=_NUM,
+                ),
+                "config": _object(
+                    _NO_FIELDS,
+                    description="The PlannerConfig in force (all fields), so a replay can plan "
+                    "again exactly.",
+                ),
+                "gripper_mm": _object(
+                    _NO_FIELDS,
+                    description="Gripper sizes the request gave in mm: each replaces its _px "
+                    "size, scaled by the calibration's px/mm at each part's centroid.",
+                    additionalProperties=_NUM,
+                ),
+            },
+            untyped={
+                "request_id": {"type": ["string", "null"]},
+                "service_id": {"type": ["string", "null"]},
+                "image": {
+                    "type": ["object", "null"],
+                    "description": "The frame's size (null: no frame, e.g. a refused request).",
+                    "properties": {"width": _INT, "height": _INT, "channels": _INT},
+                },
+                "part": {
+                    "type": ["integer", "object", "null"],
+                    "description": "request.part as sent: an index, or {kind: [numbers]} "
+                    "(near_px, near_mm, roi_px, roi_mm); null for every part.",
+                },
+                "calibration": {
+                    "type": ["object", "null"],
+                    "description": "The camera's table mapping (the [cameras.NAME] TOML "
+                    "table's fields); null when the camera is not calibrated.",
                 },
             },
-            "gripper": {
-                "type": "object",
-                "description": "The gripper model, image px.",
-                "properties": {
-                    "max_opening_px": {"type": "number"},
-                    "finger_width_px": {"type": "number"},
-                    "finger_thickness_px": {"type": "number"},
-                },
-                "additionalProperties": {"type": "number"},
-            },
-            "config": {
-                "type": "object",
-                "description": "The PlannerConfig in force (all fields), so a replay can plan "
-                "again exactly.",
-            },
-            "part": {
-                "type": ["integer", "object", "null"],
-                "description": "request.part as sent: an index, or {kind: [numbers]} "
-                "(near_px, near_mm, roi_px, roi_mm); null for every part.",
-            },
-            "gripper_mm": {
-                "type": "object",
-                "description": "Gripper sizes the request gave in mm: each replaces its _px "
-                "size, scaled by the calibration's px/mm at each part's centroid.",
-                "additionalProperties": {"type": "number"},
-            },
-            "calibration": {
-                "type": ["object", "null"],
-                "description": "The camera's table mapping (the [cameras.NAME] TOML table's "
-                "fields); null when the camera is not calibrated.",
-            },
-        },
-        "required": ["camera", "frame_id", "stamp_ns", "gripper", "config"],
+            required=["camera", "frame_id", "stamp_ns", "gripper", "config"],
+        ),
     },
     "quadgrasp.PlanReply": {
         "title": "quadgrasp.PlanReply",
-        "description": "The reply sent (docs/schemas/plan_reply.schema.json or "
-        "error_reply.schema.json), or the planner's result when no reply was recorded. "
-        "Points are [x, y] image px, origin at the centre of the top-left pixel; NaN is null.",
-        "type": "object",
-        "properties": {
-            "v": {"type": "integer"},
-            "request_id": {"type": ["string", "null"]},
-            "camera": {"type": "string"},
-            "frame_id": {"type": "integer"},
-            "stamp_ns": {"type": "integer"},
-            "service_id": {"type": "string"},
-            "status": {"enum": ["ok", "no_grasp", "no_part"]},
-            "grasp": {"type": ["object", "null"]},
-            "parts": {"type": "array", "items": {"type": "object"}},
-            "levels": {"type": "array", "items": {"type": "object"}},
-            "timing_ms": {"type": "object", "additionalProperties": {"type": "number"}},
-            "code": {"type": "string", "description": "Error replies: what went wrong."},
-            "message": {"type": "string", "description": "Error replies: explanation."},
-        },
+        "description": "The reply sent (docs/schemas/plan_reply.schema.json), or the planner's "
+        "result when no reply was recorded. Points are [x, y] image px, origin at the centre "
+        "of the top-left pixel; NaN is null.",
+        **_object(
+            {
+                "v": _INT,
+                "camera": _STR,
+                "frame_id": _INT,
+                "stamp_ns": _INT,
+                "service_id": _STR,
+                "status": {"type": "string", "enum": ["ok", "no_grasp", "no_part"]},
+                "calibrated": {"type": "boolean"},
+                "gripper_units": {"type": "string", "enum": ["px", "mm"]},
+                "parts": {
+                    "type": "array",
+                    "items": _object(
+                        {
+                            "index": _INT,
+                            "area_px": _NUM,
+                            "centroid": _POINT,
+                            "bbox": {"type": "array", "items": _INT, "description": "x, y, w, h"},
+                            "px_per_mm": _NUM,
+                        },
+                        untyped={"grasp": _GRASP},
+                    ),
+                },
+                "levels": {
+                    "type": "array",
+                    "items": _object(
+                        {
+                            "level": _INT,
+                            "windows": _INT,
+                            "candidates": _INT,
+                            "accepted": _INT,
+                            "time_ms": _NUM,
+                        }
+                    ),
+                },
+                "timing_ms": _object(
+                    {k: _NUM for k in ("segment", "search", "total", "decode", "plan", "encode")},
+                    additionalProperties=_NUM,
+                ),
+                "code": {"type": "string", "description": "Error replies: what went wrong."},
+                "message": {"type": "string", "description": "Error replies: explanation."},
+            },
+            untyped={
+                "request_id": {"type": ["string", "null"]},
+                "grasp": _GRASP,
+                "frame": {"type": ["string", "null"]},
+                "grasp_in_table": {"type": ["object", "null"]},
+            },
+        ),
     },
     "quadgrasp.TraceEvent": {
         "title": "quadgrasp.TraceEvent",
@@ -218,49 +287,52 @@ JSON_SCHEMAS: dict[str, dict[str, Any]] = {
         "scored candidates of that level (parallel arrays; reason codes 0 accepted, "
         "1 no_opposite, 2 width, 3 cost, 4 collision); choice: the part's grasp (null: none). "
         "Image px, origin at the centre of the top-left pixel; NaN is null.",
-        "type": "object",
-        "properties": {
-            "kind": {"enum": ["part", "level", "candidates", "choice"]},
-            "frame_id": {"type": "integer"},
-            "sequence": {"type": "integer"},
-            "part_index": {"type": "integer"},
-            "level": {"type": "integer"},
-            "bbox": {"type": "array", "items": {"type": "integer"}, "description": "x, y, w, h"},
-            "centroid_xy": _POINT,
-            "area_px": {"type": "number"},
-            "origin_xy": {"type": "array", "items": {"type": "integer"}},
-            "encoded_shape": {"type": "array", "items": {"type": "integer"}},
-            "encoded": {
-                "type": "array",
-                "items": {"type": "array", "items": {"type": "integer"}},
-                "description": "The boundary image crop (only with include_encoded).",
+        **_object(
+            {
+                "kind": {"type": "string", "enum": ["part", "level", "candidates", "choice"]},
+                "frame_id": _INT,
+                "sequence": _INT,
+                "part_index": _INT,
+                "level": _INT,
+                "bbox": {"type": "array", "items": _INT, "description": "x, y, w, h"},
+                "centroid_xy": _POINT,
+                "area_px": _NUM,
+                "origin_xy": {"type": "array", "items": _INT},
+                "encoded_shape": {"type": "array", "items": _INT},
+                "window_size_px": _NUM,
+                "candidates": _INT,
+                "accepted": _INT,
+                "time_ms": _NUM,
+                "count": _INT,
+                "counts": _object(
+                    {r.label: _INT for r in Reason},
+                    description="Candidates per reason label.",
+                    additionalProperties=_INT,
+                ),
+                "reason": {"type": "array", "items": {"type": "integer", "minimum": 0}},
             },
-            "windows_xyxy": {
-                "type": "array",
-                "items": {"type": "array", "items": {"type": "number"}},
-                "description": "Kept windows, pixel-edge boxes [x_min, y_min, x_max, y_max].",
+            untyped={
+                "encoded": {
+                    "type": "array",
+                    "items": {"type": "array", "items": _INT},
+                    "description": "The boundary image crop (only with include_encoded).",
+                },
+                "windows_xyxy": {
+                    "type": "array",
+                    "items": {"type": "array", "items": _NUM},
+                    "description": "Kept windows, pixel-edge boxes [x_min, y_min, x_max, y_max].",
+                },
+                "p1": _NULLABLE_POINTS,
+                "p2": _NULLABLE_POINTS,
+                "width_px": _NULLABLE_NUMBERS,
+                "curvature": _NULLABLE_NUMBERS,
+                "parallelism": _NULLABLE_NUMBERS,
+                "com_distance": _NULLABLE_NUMBERS,
+                "cost": _NULLABLE_NUMBERS,
+                "grasp": _GRASP,
             },
-            "window_size_px": {"type": "number"},
-            "candidates": {"type": "integer"},
-            "accepted": {"type": "integer"},
-            "time_ms": {"type": "number"},
-            "count": {"type": "integer"},
-            "counts": {
-                "type": "object",
-                "description": "Candidates per reason label.",
-                "additionalProperties": {"type": "integer"},
-            },
-            "p1": _NULLABLE_POINTS,
-            "p2": _NULLABLE_POINTS,
-            "width_px": _NULLABLE_NUMBERS,
-            "curvature": _NULLABLE_NUMBERS,
-            "parallelism": _NULLABLE_NUMBERS,
-            "com_distance": _NULLABLE_NUMBERS,
-            "cost": _NULLABLE_NUMBERS,
-            "reason": {"type": "array", "items": {"type": "integer", "minimum": 0}},
-            "grasp": {"type": ["object", "null"]},
-        },
-        "required": ["kind", "part_index"],
+            required=["kind", "part_index"],
+        ),
     },
 }
 _REQUEST, _REPLY, _TRACE = "quadgrasp.PlanRequest", "quadgrasp.PlanReply", "quadgrasp.TraceEvent"
@@ -273,7 +345,14 @@ def _colour(rgb: tuple[int, int, int], alpha: float = 1.0) -> Color:
 
 
 _REASON_RGB = {r: REASON_COLOURS[r][::-1] for r in Reason}  # the overlay's BGR, as RGB
-_WINDOW = (0, 200, 255)
+
+
+def _window_rgb(level: int) -> tuple[int, int, int]:
+    """A level's windows: the PNG overlay's blue-to-white ramp over levels 1..6, as RGB."""
+    k = min(max(level - 1, 0), 5) / 5.0
+    return (int(40 + 215 * k), int(90 + 165 * k), 255)
+
+
 _AXIS = (0, 255, 0)
 _FINGER = (255, 220, 0)
 _TEXT = (255, 255, 255)
@@ -289,6 +368,17 @@ _ProtoType = type[RawImage] | type[CompressedImage] | type[ImageAnnotations] | t
 def _stamped(msg: _P, ns: int) -> _P:
     """msg with its ``timestamp`` field set to ``ns`` (ns since the epoch)."""
     msg.timestamp.seconds, msg.timestamp.nanos = divmod(int(ns), 1_000_000_000)
+    return msg
+
+
+def _stamped_overlay(msg: ImageAnnotations, ns: int) -> ImageAnnotations:
+    """msg and every annotation in it stamped ``ns``, the frame's time. Foxglove's Image panel
+    (with "sync annotations") matches annotations to the image by these stamps: by each
+    annotation's own in every Foxglove before ImageAnnotations had a ``timestamp`` (2026), and
+    in Lichtblick; by the message's where it has one (it then ignores the others)."""
+    _stamped(msg, ns)
+    for ann in (*msg.circles, *msg.points, *msg.texts):
+        ann.timestamp.CopyFrom(msg.timestamp)
     return msg
 
 
@@ -357,9 +447,9 @@ def _add_points(msg: PointsAnnotation, xy: NDArray[np.float64]) -> None:
         add(x=x, y=y)
 
 
-def _window_loops(msg: ImageAnnotations, boxes: NDArray[np.float64]) -> None:
-    """One LINE_LOOP per (K, 4) pixel-edge box, appended to ``msg``."""
-    colour = _colour(_WINDOW)
+def _window_loops(msg: ImageAnnotations, boxes: NDArray[np.float64], level: int) -> None:
+    """One LINE_LOOP per (K, 4) pixel-edge box, appended to ``msg``, in the level's colour."""
+    colour = _colour(_window_rgb(level))
     corners = boxes[:, [0, 1, 2, 1, 2, 3, 0, 3]].reshape(-1, 4, 2)
     for loop in corners:
         ann = msg.points.add(type=PointsAnnotation.LINE_LOOP, thickness=1.0)
@@ -368,6 +458,8 @@ def _window_loops(msg: ImageAnnotations, boxes: NDArray[np.float64]) -> None:
 
 
 def _text(x: float, y: float, text: str, size: float = 12.0) -> TextAnnotation:
+    """A label whose *bottom-left* corner is at planner point (x, y): Foxglove puts a text
+    annotation's ``position`` at the label's bottom-left, the text rising ``size`` px above."""
     return TextAnnotation(
         position=_pt(x, y),
         text=text,
@@ -381,34 +473,52 @@ def _meta(**kv: object) -> list[KeyValuePair]:
     return [KeyValuePair(key=k, value=str(v)) for k, v in kv.items()]
 
 
-def level_annotations(
-    event: LevelEvent, batch: CandidateBatch | None, part: PartEvent | None, stamp_ns: int
-) -> ImageAnnotations:
-    """The overlay of one level of one part: its windows, its candidates, a caption."""
-    boxes = np.asarray(event.windows_xyxy, dtype=np.float64).reshape(-1, 4)
-    x, y = (part.bbox[0], part.bbox[1]) if part is not None else (0, 0)
-    caption = (
-        f"part {event.part_index} level {event.level}: "
-        f"{len(boxes)} windows of {event.window_size_px:.0f} px, "
-        f"{event.candidates} candidates, {event.accepted} accepted, "
-        f"{event.time_ms:.1f} ms"
-    )
-    msg = ImageAnnotations(
-        texts=[_text(x, max(0.0, y - 16.0), caption)],
-        metadata=_meta(part_index=event.part_index, level=event.level),
-    )
-    _window_loops(msg, boxes)
-    if batch is not None and len(batch):
+_CAPTION_PX = 12.0
+_HEADER_PX = 14.0
+
+
+def level_annotations(bundle: PlanBundle) -> ImageAnnotations:
+    """The quadtree expansion of every part in one overlay: each level's kept windows
+    (LINE_LOOP, lighter per level), the first contacts of every candidate batch (POINTS, one
+    annotation per :class:`Reason`, its metadata naming part, level and reason) and a caption
+    above each part. One message a plan, because Foxglove's Image panel draws only the latest
+    message of an annotation topic (one per level, 1 ns apart, showed the last part's last
+    level alone)."""
+    ctx = bundle.context
+    parts = {p.part_index: p for p in bundle.parts}
+    msg = ImageAnnotations(metadata=_meta(frame_id=ctx.frame_id))
+    by_part: dict[int, list[LevelEvent]] = {}
+    for lv in bundle.levels:
+        by_part.setdefault(lv.part_index, []).append(lv)
+        boxes = np.asarray(lv.windows_xyxy, dtype=np.float64).reshape(-1, 4)
+        _window_loops(msg, boxes, lv.level)
+    for batch in bundle.candidates:
+        if not len(batch):
+            continue
         drawn = np.isfinite(batch.p1).all(axis=1)
         for reason in Reason:
             sel = (batch.reason == reason) & drawn
             if np.any(sel):
-                msg.points.append(
-                    _loop(
-                        batch.p1[sel], _REASON_RGB[reason], PointsAnnotation.POINTS, thickness=4.0
-                    )
+                dots = _loop(
+                    batch.p1[sel], _REASON_RGB[reason], PointsAnnotation.POINTS, thickness=4.0
                 )
-    return _stamped(msg, stamp_ns)
+                dots.metadata.extend(
+                    _meta(part_index=batch.part_index, level=batch.level, reason=reason.label)
+                )
+                msg.points.append(dots)
+    for index, events in by_part.items():
+        part = parts.get(index)
+        x, top = (part.bbox[0], part.bbox[1]) if part is not None else (0, 0)
+        levels = sorted({lv.level for lv in events})
+        caption = (
+            f"part {index} levels {levels[0]}-{levels[-1]}: "
+            f"{sum(lv.candidates for lv in events)} candidates, "
+            f"{sum(lv.accepted for lv in events)} accepted, "
+            f"{sum(lv.time_ms for lv in events):.1f} ms"
+        )
+        # Just above the part's box, as the PNG overlay's label; inside the image at its top.
+        msg.texts.append(_text(x, max(_CAPTION_PX, top - 4.0), caption, _CAPTION_PX))
+    return _stamped_overlay(msg, ctx.stamp_ns)
 
 
 def result_annotations(bundle: PlanBundle) -> ImageAnnotations:
@@ -423,8 +533,11 @@ def result_annotations(bundle: PlanBundle) -> ImageAnnotations:
             (c.part_index, c.grasp, centroids.get(c.part_index, (0.0, 0.0))) for c in bundle.choices
         ]
         status = "unfinished"
+    if bundle.error is not None:  # what the client was answered (what was planned is drawn)
+        status = bundle.error[0]
     points: list[PointsAnnotation] = []
-    texts = [_text(4.0, 4.0, f"frame {ctx.frame_id}: {status}", 14.0)]
+    # The top-left corner, 4 px in: the label's bottom edge is a line of text lower.
+    texts = [_text(4.0, 4.0 + _HEADER_PX, f"frame {ctx.frame_id}: {status}", _HEADER_PX)]
     for index, grasp, centroid in chosen:
         if grasp is None:
             texts.append(_text(centroid[0], centroid[1], f"part {index}: no grasp"))
@@ -440,7 +553,7 @@ def result_annotations(bundle: PlanBundle) -> ImageAnnotations:
     msg = ImageAnnotations(
         points=points, texts=texts, metadata=_meta(frame_id=ctx.frame_id, status=status)
     )
-    return _stamped(msg, ctx.stamp_ns)
+    return _stamped_overlay(msg, ctx.stamp_ns)
 
 
 def _grasp_shapes(grasp: Grasp, gripper: Gripper) -> list[PointsAnnotation]:
@@ -728,19 +841,15 @@ class McapWriter:
             self._put(f, TOPIC_REQUEST, _REQUEST, _json(self._request(bundle)))
             if image is not None:
                 self._put(f, image_topic, type(image), image.SerializeToString(), ctx.stamp_ns)
-            parts = {p.part_index: p for p in bundle.parts}
-            batches = {(b.part_index, b.level): b for b in bundle.candidates}
-            for lv in bundle.levels:
-                ann = level_annotations(
-                    lv,
-                    batches.get((lv.part_index, lv.level)),
-                    parts.get(lv.part_index),
-                    ctx.stamp_ns,
-                )
-                self._put(f, f"/{cam}/plan/level", ImageAnnotations, ann.SerializeToString())
-            if bundle.result is not None or bundle.choices:
-                ann = result_annotations(bundle)
-                self._put(f, f"/{cam}/plan/result", ImageAnnotations, ann.SerializeToString())
+            if image is not None or bundle.result is not None or bundle.levels or bundle.choices:
+                # Both overlays with every frame, empty ones too (no_part, a planner error):
+                # Foxglove's Image panel keeps drawing a topic's last message, the previous
+                # plan's over this frame.
+                for topic, ann in (
+                    (f"/{cam}/plan/level", level_annotations(bundle)),
+                    (f"/{cam}/plan/result", result_annotations(bundle)),
+                ):
+                    self._put(f, topic, ImageAnnotations, ann.SerializeToString())
             for msg in trace_messages(bundle, include_encoded=self.include_encoded):
                 self._put(f, TOPIC_TRACE, _TRACE, _json(msg))
             reply = bundle.reply

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import itertools
 import json
 import math
 import os
@@ -30,7 +31,7 @@ from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 
 from planner_core import Gripper, Reason, plan_grasp
 from planner_core.collision import finger_corners
-from planner_core.scenes import demo_scene
+from planner_core.scenes import demo_scene, make_part, render_scene
 from service.sinks.base import PlanBundle, PlanContext, PlanRecorder
 from service.sinks.mcap_writer import JSON_SCHEMAS, McapWriter, rotated_path
 
@@ -74,6 +75,25 @@ def error_bundle() -> PlanBundle:
         service_id="svc",
     )
     return PlanBundle(ctx, error=("unknown_camera", "no frame received from camera 'cam9'"))
+
+
+def parts_bundle() -> PlanBundle:
+    """A plan of three parts, the first touching the image's top edge, with 2 to 4 levels."""
+    scene = render_scene(
+        [
+            make_part("square", center_xy=(120, 58), size_px=90, angle_rad=0.35),
+            make_part("u_shape", center_xy=(450, 190), size_px=170, angle_rad=-0.4),
+            make_part("merged_ellipses", center_xy=(180, 340), size_px=200, angle_rad=0.45),
+        ],
+        noise_sigma=2.0,
+        blur_sigma_px=0.8,
+    )
+    ctx = PlanContext(
+        camera="cam0", frame_id=7, stamp_ns=STAMP + 7, image=scene.image, gripper=Gripper()
+    )
+    rec = PlanRecorder(ctx)
+    plan_grasp(scene.image, gripper=ctx.gripper, trace=rec)
+    return rec.bundle
 
 
 def write(path: Path, bundles: list[PlanBundle], **kwargs: Any) -> McapWriter:
@@ -167,7 +187,7 @@ def test_message_counts_match_the_trace(bundle: PlanBundle, written: Path) -> No
     assert counts == {
         "/cam0/image": 1,
         "/quadgrasp/request": 1,
-        "/cam0/plan/level": len(bundle.levels),
+        "/cam0/plan/level": 1,  # every level in one overlay (see below)
         "/cam0/plan/result": 1,
         "/quadgrasp/trace": len(bundle.parts)
         + len(bundle.levels)
@@ -217,6 +237,98 @@ def test_json_messages_follow_their_schemas(bundle: PlanBundle, written: Path) -
             assert (nxt["part_index"], nxt["level"]) == (msg["part_index"], msg["level"])
 
 
+def foxglove_datatypes(schema: dict[str, Any], name: str) -> dict[str, dict[str, str]]:
+    """The datatypes Foxglove makes of a JSON Schema: a port of @mcap/support's parseJsonSchema
+    (github.com/foxglove/mcap, typescript/support/src/parseJsonSchema.ts), raising where it
+    throws. Foxglove drops a channel whose schema it throws on ("Error in topic ...")."""
+    out: dict[str, dict[str, str]] = {}
+
+    def walk(obj: dict[str, Any], type_name: str, path: list[str]) -> None:
+        if obj.get("type") != "object":
+            raise ValueError(f'Expected "type": "object" for schema {type_name}')
+        if not isinstance(obj.get("properties"), dict):  # Object.entries(undefined)
+            raise TypeError(f"Cannot convert undefined or null to object at {path}")
+        fields: dict[str, str] = {}
+        for field, sub in obj["properties"].items():
+            where = ".".join([*path, field])
+            if isinstance(sub.get("oneOf"), list):
+                if not all(type(alt.get("const")) in (int, float) for alt in sub["oneOf"]):
+                    raise ValueError(f"Unsupported type for {where}: oneOf alternatives")
+                fields[field] = "uint32"
+                continue
+            kind = sub.get("type")
+            if kind in ("boolean", "number", "integer"):
+                fields[field] = kind
+            elif kind == "string":
+                if sub.get("contentEncoding") not in (None, "base64"):
+                    raise ValueError(f"Unsupported contentEncoding in {where}")
+                fields[field] = "string"
+            elif kind == "object":
+                walk(sub, f"{type_name}.{field}", [*path, field])
+                fields[field] = f"{type_name}.{field}"
+            elif kind == "array":
+                items = sub.get("items")
+                if not isinstance(items, dict):  # itemSchema.type of undefined
+                    raise TypeError(f"Cannot read properties of undefined for {where}")
+                item = items.get("type")
+                if item in ("boolean", "number", "integer"):
+                    fields[field] = f"{item}[]"
+                elif item == "string" and items.get("contentEncoding") is None:
+                    fields[field] = "string[]"
+                elif item == "object":
+                    walk(items, f"{type_name}.{field}", [*path, field])
+                    fields[field] = f"{type_name}.{field}[]"
+                else:
+                    raise ValueError(f"Unsupported type {item!r} for array item {where}")
+            else:
+                raise ValueError(f"Unsupported type {kind!r} for {where}")
+        out[type_name] = fields
+
+    walk(schema, name, [])
+    return out
+
+
+_REQUEST, _REPLY, _TRACE = "quadgrasp.PlanRequest", "quadgrasp.PlanReply", "quadgrasp.TraceEvent"
+
+
+def test_foxglove_reads_the_json_schemas(tmp_path: Path) -> None:
+    """Foxglove's JSON Schema reader takes one plain type a field (no ["string", "null"], no
+    enum without a type, no arrays of arrays, objects with properties): the three schemas had
+    all of these, so Foxglove dropped /quadgrasp/request, /reply and /trace whole. Still valid
+    JSON Schemas that every kind of message follows (the rest is typed under allOf)."""
+    refused = make_bundle(frame_id=4, colour=True)
+    refused.error = ("part_not_found", "no part at index 9")
+    ctx = dataclasses.replace(
+        parts_bundle().context, part={"near_px": [1.0, 2.0]}, calibration={"frame": "t"}
+    )
+    assert ctx.image is not None
+    planned = PlanRecorder(ctx)
+    plan_grasp(ctx.image, gripper=ctx.gripper, trace=planned)
+    path = tmp_path / "json.mcap"
+    write(path, [error_bundle(), refused, planned.bundle, make_bundle()])
+    decoded = read(path)
+    schemas = {sc.name: sc for _, sc, _, _, _ in decoded if sc is not None}
+    typed: dict[str, dict[str, str]] = {}
+    for name in JSON_SCHEMAS:
+        schema = json.loads(schemas[name].data)
+        typed[name] = foxglove_datatypes(schema, name)[name]
+        jsonschema.Draft202012Validator.check_schema(schema)
+    assert {"camera", "frame_id", "stamp_ns", "gripper", "config"} <= set(typed[_REQUEST])
+    assert {"status", "camera", "frame_id", "parts", "levels", "timing_ms"} <= set(typed[_REPLY])
+    assert {"kind", "part_index", "level", "reason", "counts"} <= set(typed[_TRACE])
+    seen: Counter[str] = Counter()
+    for _, sc, _, _, dec in decoded:
+        if sc is not None and sc.encoding == "jsonschema":
+            jsonschema.validate(dec, json.loads(sc.data))
+            seen[sc.name] += 1
+    assert (seen[_REQUEST], seen[_REPLY]) == (4, 2)
+    assert seen[_TRACE] > 10
+    with pytest.raises(ValueError, match="Unsupported type"):  # the port refuses as Foxglove
+        foxglove_datatypes(
+            {"type": "object", "properties": {"x": {"type": ["string", "null"]}}}, "X"
+        )
+
+
 def test_raw_image_round_trips_mono_and_bgr(tmp_path: Path) -> None:
     mono, bgr = make_bundle(), make_bundle(frame_id=4, colour=True)
     path = tmp_path / "img.mcap"
@@ -240,38 +352,155 @@ def _xy(points: Any) -> np.ndarray:
     return np.array([(p.x, p.y) for p in points], dtype=float)
 
 
+_REASON_RGB = {
+    Reason.ACCEPTED: (0.0, 1.0, 0.0),  # green
+    Reason.COST: (1.0, 0.55, 0.0),  # orange
+    Reason.COLLISION: (1.0, 0.0, 0.0),  # red
+    Reason.WIDTH: (1.0, 0.0, 1.0),  # magenta
+    Reason.NO_OPPOSITE: (0.63, 0.63, 0.63),  # grey
+}
+
+
 def test_level_annotations_show_windows_and_candidates(bundle: PlanBundle, written: Path) -> None:
-    levels = by_topic(read(written))["/cam0/plan/level"]
-    for ann, event, batch in zip(levels, bundle.levels, bundle.candidates, strict=True):
-        assert (batch.part_index, batch.level) == (event.part_index, event.level)
-        assert ann.timestamp.ToNanoseconds() == bundle.context.stamp_ns
-        meta = {kv.key: kv.value for kv in ann.metadata}
-        assert meta == {"part_index": str(event.part_index), "level": str(event.level)}
-        loops = [p for p in ann.points if p.type == p.LINE_LOOP]
-        assert len(loops) == len(event.windows_xyxy)
-        for loop, (x0, y0, x1, y1) in zip(loops, event.windows_xyxy, strict=True):
-            # Foxglove's origin is the top-left pixel's corner; the planner's is its centre.
-            want = np.array([(x0, y0), (x1, y0), (x1, y1), (x0, y1)]) + 0.5
-            np.testing.assert_allclose(_xy(loop.points), want)
-        dots = [p for p in ann.points if p.type == p.POINTS]
-        assert sum(len(p.points) for p in dots) == len(batch)
-        colours = {}
-        for p in dots:
-            c = p.outline_color
-            colours[(round(c.r, 2), round(c.g, 2), round(c.b, 2))] = _xy(p.points)
+    (ann,) = by_topic(read(written))["/cam0/plan/level"]
+    assert {kv.key: kv.value for kv in ann.metadata} == {"frame_id": "3"}
+    loops = [p for p in ann.points if p.type == p.LINE_LOOP]
+    boxes = [box for event in bundle.levels for box in event.windows_xyxy]
+    assert len(loops) == len(boxes)
+    for loop, (x0, y0, x1, y1) in zip(loops, boxes, strict=True):
+        # Foxglove's origin is the top-left pixel's corner; the planner's is its centre.
+        want = np.array([(x0, y0), (x1, y0), (x1, y1), (x0, y1)]) + 0.5
+        np.testing.assert_allclose(_xy(loop.points), want)
+    dots = [p for p in ann.points if p.type == p.POINTS]
+    assert sum(len(p.points) for p in dots) == sum(len(b) for b in bundle.candidates)
+    by_key = {tuple(kv.value for kv in p.metadata): p for p in dots}  # part, level, reason
+    assert len(by_key) == len(dots)
+    for batch in bundle.candidates:
         for reason in Reason:
             sel = batch.reason == reason
             if sel.any():
-                rgb = {
-                    Reason.ACCEPTED: (0.0, 1.0, 0.0),  # green
-                    Reason.COST: (1.0, 0.55, 0.0),  # orange
-                    Reason.COLLISION: (1.0, 0.0, 0.0),  # red
-                    Reason.WIDTH: (1.0, 0.0, 1.0),  # magenta
-                    Reason.NO_OPPOSITE: (0.63, 0.63, 0.63),  # grey
-                }[reason]
-                np.testing.assert_allclose(colours[rgb], batch.p1[sel] + 0.5)
-        assert len(ann.texts) == 1
-        assert f"level {event.level}" in ann.texts[0].text
+                p = by_key[(str(batch.part_index), str(batch.level), reason.label)]
+                c = p.outline_color
+                assert (round(c.r, 2), round(c.g, 2), round(c.b, 2)) == _REASON_RGB[reason]
+                assert all(0.0 <= v <= 1.0 for v in (c.r, c.g, c.b, c.a))
+                np.testing.assert_allclose(_xy(p.points), batch.p1[sel] + 0.5)
+    (caption,) = ann.texts
+    assert caption.text.startswith(f"part 0 levels 1-{bundle.levels[-1].level}: ")
+
+
+def test_every_part_and_level_is_in_the_one_overlay_of_its_plan(tmp_path: Path) -> None:
+    """Foxglove's Image panel draws the latest message of an annotation topic (seeking looks
+    back for it, in 100 ms steps): the levels were one message each, 1 ns apart, and only the
+    last part's last level ever showed."""
+    plan = parts_bundle()
+    path = tmp_path / "parts.mcap"
+    write(path, [plan, make_bundle(frame_id=8)])
+    levels = by_topic(read(path))["/cam0/plan/level"]
+    assert len(levels) == 2  # one a plan
+    ann = levels[0]
+    assert len({lv.part_index for lv in plan.levels}) == 3
+    assert len({lv.level for lv in plan.levels}) >= 3
+    loops = [p for p in ann.points if p.type == p.LINE_LOOP]
+    assert len(loops) == sum(len(lv.windows_xyxy) for lv in plan.levels)
+    # Windows lighter per level, as in the PNG overlay: one colour a level, blue first.
+    at = 0
+    colour_of: dict[int, tuple[float, float, float]] = {}
+    for lv in plan.levels:
+        for loop in loops[at : at + len(lv.windows_xyxy)]:
+            c = loop.outline_color
+            colour_of.setdefault(lv.level, (c.r, c.g, c.b))
+            assert colour_of[lv.level] == (c.r, c.g, c.b)
+        at += len(lv.windows_xyxy)
+    ramp = [colour_of[level] for level in sorted(colour_of)]
+    assert ramp[0][2] == 1.0
+    assert ramp[0][0] < 0.5
+    assert all(a[0] < b[0] for a, b in itertools.pairwise(ramp))
+    dots = [p for p in ann.points if p.type == p.POINTS]
+    assert sum(len(p.points) for p in dots) == sum(len(b) for b in plan.candidates)
+    drawn = {
+        (int(m["part_index"]), int(m["level"]))
+        for m in ({kv.key: kv.value for kv in p.metadata} for p in dots)
+    }
+    assert drawn == {(b.part_index, b.level) for b in plan.candidates}
+    assert sorted(t.text.split(" ")[1] for t in ann.texts) == ["0", "1", "2"]  # a caption each
+
+
+def test_a_frame_without_parts_clears_the_previous_overlays(tmp_path: Path) -> None:
+    """The Image panel keeps drawing an annotation topic's last message: a no_part plan wrote
+    no level overlay, a planner error neither overlay, so the previous plan's windows and
+    grasps stood over their frame."""
+    empty = np.full((480, 640), 50, np.uint8)
+    ctx = PlanContext("cam0", 9, STAMP + 9, empty, Gripper(), request_id="r9", sequence=9)
+    rec = PlanRecorder(ctx)
+    assert plan_grasp(empty, trace=rec).status == "no_part"
+    failed_ctx = dataclasses.replace(ctx, frame_id=10, stamp_ns=STAMP + 10)
+    failed = PlanBundle(failed_ctx, error=("planner_error", "part 0 touches the image border"))
+    bundles = [make_bundle(), rec.bundle, make_bundle(frame_id=5), failed]
+    path = tmp_path / "clear.mcap"
+    write(path, bundles)
+    topics = by_topic(read(path))
+    assert len(topics["/cam0/image"]) == 4
+    for topic in ("/cam0/plan/level", "/cam0/plan/result"):
+        overlays = topics[topic]
+        assert len(overlays) == 4, topic  # one with each frame
+        for ann, b, drawn in zip(overlays, bundles, [True, False, True, False], strict=True):
+            assert bool(ann.points) == drawn, topic
+            assert not ann.circles
+            assert ann.timestamp.ToNanoseconds() == b.context.stamp_ns
+    headers = [[t.text for t in a.texts] for a in topics["/cam0/plan/result"]]
+    assert headers[1] == ["frame 9: no_part"]
+    assert headers[3] == ["frame 10: planner_error"]
+    assert not topics["/cam0/plan/level"][1].texts
+
+
+def test_annotations_carry_their_frame_stamp_everywhere(tmp_path: Path) -> None:
+    """With "sync annotations" Foxglove's Image panel matches annotations to the image by the
+    annotations' own timestamps (each annotation's, before ImageAnnotations had its own); they
+    were 0, so a synced panel waited for annotations forever and showed no image."""
+    plan = parts_bundle()
+    path = tmp_path / "stamps.mcap"
+    write(path, [plan])
+    topics = by_topic(read(path))
+    (image,) = topics["/cam0/image"]
+    stamp = image.timestamp.ToNanoseconds()
+    assert stamp == plan.context.stamp_ns
+    for topic in ("/cam0/plan/level", "/cam0/plan/result"):
+        for ann in topics[topic]:
+            assert ann.timestamp.ToNanoseconds() == stamp
+            inner = [*ann.circles, *ann.points, *ann.texts]
+            assert len(inner) > 3
+            assert {a.timestamp.ToNanoseconds() for a in inner} == {stamp}, topic
+
+
+def test_text_labels_rise_from_their_position_inside_the_image(tmp_path: Path) -> None:
+    """Foxglove anchors a TextAnnotation at its label's bottom-left corner. The labels were
+    placed as if at their top-left: the frame's status line stood mostly above the image, the
+    level captions 16 px above their part, or above the image for a part at its top edge."""
+    plan = parts_bundle()
+    path = tmp_path / "texts.mcap"
+    write(path, [plan])
+    topics = by_topic(read(path))
+    assert plan.context.image is not None
+    h, w = plan.context.image.shape[:2]
+    texts = [
+        t for topic in ("/cam0/plan/level", "/cam0/plan/result") for t in topics[topic][0].texts
+    ]
+    for t in texts:  # the whole label's height inside the image, its left edge too
+        assert t.font_size > 0
+        assert t.font_size <= t.position.y <= h, t.text
+        assert 0.0 <= t.position.x < w, t.text
+    (header,) = [t for t in topics["/cam0/plan/result"][0].texts if t.text.startswith("frame")]
+    assert header.position.y - header.font_size <= 8.0  # at the top-left corner
+    assert header.position.x <= 8.0
+    bbox = {p.part_index: p.bbox for p in plan.parts}
+    assert bbox[0][1] < 12  # the first part touches the top edge
+    for t in topics["/cam0/plan/level"][0].texts:
+        x, top = bbox[int(t.text.split(" ")[1])][:2]
+        assert t.position.x == x + 0.5  # the box's left edge (Foxglove: pixel corners)
+        if top >= t.font_size + 4:  # room above the box: the label's bottom just above it
+            assert top - 8.0 <= t.position.y <= top + 0.5, t.text
+        else:  # none: the label at the image's top, over the box
+            assert t.position.y - t.font_size <= 1.0, t.text
 
 
 def test_result_annotation_shows_axis_fingers_and_cost(bundle: PlanBundle, written: Path) -> None:
@@ -423,7 +652,7 @@ def test_other_compressions(bundle: PlanBundle, tmp_path: Path, compression: str
     assert {c.compression for c in summary.chunk_indexes} == {
         "" if compression == "none" else compression
     }
-    assert len(by_topic(read(path))["/cam0/plan/level"]) == len(bundle.levels)
+    assert len(by_topic(read(path))["/cam0/plan/level"]) == 1
     with pytest.raises(ValueError, match="compression"):
         McapWriter(tmp_path / "x.mcap", compression="gzip")
 
