@@ -56,9 +56,10 @@ def check_endpoints(kind: str, endpoints: Sequence[str]) -> list[str]:
         try:
             zenoh.Config().insert_json5("connect/endpoints", json.dumps([endpoint]))
         except zenoh.ZError as exc:
+            # (Zenoh's own message is a JSON5 error quoting its Rust sources: kept as the cause.)
             raise SessionConfigError(
-                f"{kind}: {endpoint!r} is not a zenoh endpoint PROTOCOL/ADDRESS "
-                f"(e.g. {DEFAULT_ENDPOINT}): {exc}"
+                f"{kind}: {endpoint!r} is not a zenoh endpoint PROTOCOL/ADDRESS[?METADATA]"
+                f"[#CONFIG] (e.g. {DEFAULT_ENDPOINT})"
             ) from exc
     return list(endpoints)
 
