@@ -463,3 +463,66 @@ def test_secure_readme_documents_the_certificates() -> None:
     assert "docker compose -f docker/secure/compose.yaml up" in text
     assert "openssl req -x509" in text
     assert "docs/security.md" in text
+
+
+def _docker_ignored(path: str, patterns: list[str]) -> bool:
+    """Whether Docker's .dockerignore ``patterns`` keep ``path`` (relative to the context root)
+    out of the build context: a pattern matches the path or one of its parent folders, with
+    ``*`` and ``?`` within one path element and ``**`` across any number of them (the last
+    matching pattern wins; ``!`` re-includes)."""
+
+    def regex(pattern: str) -> re.Pattern[str]:
+        out = ""
+        for part in re.split(r"(\*\*/?|\*|\?)", pattern.strip("/")):
+            if part.startswith("**"):
+                out += "(?:.*/)?" if part.endswith("/") else ".*"
+            elif part == "*":
+                out += "[^/]*"
+            elif part == "?":
+                out += "[^/]"
+            else:
+                out += re.escape(part)
+        return re.compile(out + r"\Z")
+
+    elements = path.split("/")
+    prefixes = ["/".join(elements[: i + 1]) for i in range(len(elements))]
+    ignored = False
+    for line in patterns:
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        keep, line = line.startswith("!"), line.lstrip("!")
+        if any(regex(line).match(p) for p in prefixes):
+            ignored = not keep
+    return ignored
+
+
+def test_the_build_context_leaves_out_what_the_readme_says() -> None:
+    # docker/README.md: .venv, out, .git, and anywhere in the tree __pycache__, *.egg-info
+    # and the tool caches, and the throwaway CA's keys. *.egg-info and the caches matched only
+    # at the root: clients/python/quadgrasp_client.egg-info was copied into the image.
+    patterns = (ROOT / ".dockerignore").read_text().splitlines()
+    for path in [
+        ".venv/bin/python",
+        "out/session.mcap",
+        ".git/HEAD",
+        "service/__pycache__/cli.cpython-311.pyc",
+        "clients/python/quadgrasp_client.egg-info/PKG-INFO",
+        "quadgrasp.egg-info/PKG-INFO",
+        "planner_core/.ruff_cache/CACHEDIR.TAG",
+        ".pytest_cache/README.md",
+        "tests/.hypothesis/examples/x",
+        "clients/python/.mypy_cache/3.11/x.json",
+        "docker/secure/certs/ca.key",
+    ]:
+        assert _docker_ignored(path, patterns), path
+    for path in [
+        "pyproject.toml",
+        "README.md",
+        "planner_core/planner.py",
+        "service/data/demo_tray.png",
+        "clients/python/pyproject.toml",
+        "clients/python/quadgrasp_client/client.py",
+        "docker/secure/service-a.toml",
+    ]:
+        assert not _docker_ignored(path, patterns), path
