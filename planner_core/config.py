@@ -169,13 +169,13 @@ class PlannerConfig(_FromDict):
     Parameters
     ----------
     a_curvature : float
-        Weight of the curvature feature (1/rad). Default 2.0.
+        Weight of the curvature feature (1/rad), >= 0. Default 2.0.
     b_parallelism : float
-        Weight of the parallelism feature (1/rad). Default 4.0.
+        Weight of the parallelism feature (1/rad), >= 0. Default 4.0.
     c_com_distance : float
-        Weight of the centre-of-area distance (1/part radius). Default 1.0.
+        Weight of the centre-of-area distance (1/part radius), >= 0. Default 1.0.
     accept_cost : float
-        Largest acceptable cost (paper: 0.7). Default 0.7.
+        Largest acceptable cost, > 0 (paper: 0.7). Default 0.7.
     max_level : int
         Deepest quadtree level examined, 1..10 (level L has up to 4**L windows). Default 5.
     early_stop : bool
@@ -203,18 +203,18 @@ class PlannerConfig(_FromDict):
         the long side), so a part much smaller than a block is diluted there and needs more
         contrast than this. Default 15.
     local_block_px : int
-        Neighbourhood side for ``segmentation="local"`` (odd, >= 3). Default 101.
+        Neighbourhood side for ``segmentation="local"`` (odd, 3..4095). Default 101.
     background_degree : int
         Polynomial degree of the illumination surface for ``"background"`` (0..4). Default 2.
     min_part_area_px : int
-        Connected components smaller than this are noise, not parts. Default 150.
+        Connected components smaller than this (pixels, >= 1) are noise, not parts. Default 150.
     collision_tolerance_px : int
         Part pixels a finger rectangle may cover before it is a collision (the paper's "small
-        number", absorbing quantisation at the contact). Default 3.
+        number", absorbing quantisation at the contact), >= 0. Default 3.
     curvature_window_px : int
         Smallest side of the window whose orientation spread is the curvature feature; the
         window is otherwise the quadtree window size of the level, centred on the contact.
-        Default 7.
+        3..4095 px. Default 7.
     on_clipped_part : {"error", "skip"}
         A part touching the image edge raises :class:`~planner_core.PartClippedError`
         (``"error"``) or is left out of the result (``"skip"``). Default ``"error"``.

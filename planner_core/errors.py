@@ -20,7 +20,9 @@ class InvalidImageError(PlannerError, ValueError):
 
 
 class InvalidConfigError(PlannerError, ValueError):
-    """A :class:`~planner_core.PlannerConfig` or :class:`~planner_core.Gripper` field is invalid."""
+    """A :class:`~planner_core.PlannerConfig` or :class:`~planner_core.Gripper` field is invalid
+    (``owner`` is the class), or :func:`~planner_core.plan_grasp` was given a ``gripper`` or
+    ``config`` of the wrong type (``owner`` is ``"plan_grasp"``)."""
 
     def __init__(self, owner: str, field: str, value: object, requirement: str) -> None:
         self.owner = owner

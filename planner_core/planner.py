@@ -475,9 +475,10 @@ def plan_grasp(
     Raises
     ------
     InvalidImageError
-        Wrong type, dtype, shape, or an empty image.
+        Wrong type, dtype, shape, an empty image, or a side outside [8, 32768] px.
     InvalidConfigError
-        ``gripper`` or ``config`` of the wrong type (their fields are checked on construction).
+        ``gripper`` or ``config`` of the wrong type, or a gripper function that gives something
+        other than a ``Gripper`` (their fields are checked on construction).
     PartClippedError
         A part touches the image edge (unless ``config.on_clipped_part == "skip"``).
     """

@@ -127,7 +127,10 @@ class LevelStats:
         Candidates with a valid opposite point, within the opening, at or below the accepted
         cost, and collision free.
     time_ms : float
-        Wall time to expand and score the level, milliseconds.
+        The level's share, milliseconds, of the wall time of the scoring batch it was scored
+        in (levels are scored two at a time with early stopping, all at once without; the
+        batch's time is shared out by candidate count, and the first batch's includes the
+        part's encoding and tables).
     """
 
     level: int
@@ -154,7 +157,8 @@ class Part:
     Attributes
     ----------
     index : int
-        Stable index: raster order of the bounding box's top-left corner.
+        Stable index: raster order of the bounding box's top-left corner, counting the parts
+        reported (a clipped part skipped with ``on_clipped_part="skip"`` takes no index).
     centroid : tuple of float
         Centre of area (x, y), px.
     area_px : float

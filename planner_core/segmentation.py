@@ -348,7 +348,7 @@ def segment(grey: NDArray[np.uint8], config: PlannerConfig) -> Segmentation:
     grey : numpy.ndarray
         HxW uint8 image (see :func:`planner_core.image.as_grey`).
     config : PlannerConfig
-        Uses ``segmentation``, ``smoothing_sigma_px``, ``local_block_px``,
+        Uses ``segmentation``, ``smoothing_sigma_px``, ``min_contrast``, ``local_block_px``,
         ``background_degree``, ``min_part_area_px`` and ``on_clipped_part``.
 
     Returns

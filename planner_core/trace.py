@@ -37,7 +37,8 @@ class Reason(IntEnum):
     """What became of a candidate. Checked in this order; the first failing check is reported."""
 
     ACCEPTED = 0
-    NO_OPPOSITE = 1  # inward side unclear, or the part is thinner than a pixel there
+    NO_OPPOSITE = 1  # no opposite contact: inward side unclear, part thinner than a pixel there,
+    # no edge crossing found, or the exit is not on a boundary pixel
     WIDTH = 2  # the contacts are farther apart than the gripper's max opening
     COST = 3  # cost above accept_cost
     COLLISION = 4  # a finger rectangle covers part pixels
@@ -91,7 +92,11 @@ class LevelEvent:
 
     ``windows_xyxy`` is (K, 4) float64: the kept windows as pixel-edge boxes
     [x_min, y_min, x_max, y_max] in image coordinates, computed on first use (a recorder in
-    another process pays for it there, not the planner).
+    another process pays for it there, not the planner). ``window_size_px`` is the side of the
+    level's grid cells (the root's side over ``2**level``); the boxes are whole pixels, clipped to
+    the part's crop, so a box can be up to a pixel larger than that or, at the crop's edge,
+    smaller. ``candidates``, ``accepted`` and ``time_ms`` are those of
+    the part's :class:`~planner_core.LevelStats` for the level.
     """
 
     part_index: int

@@ -79,13 +79,25 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def read_image(path: Path) -> NDArray[np.uint8] | None:
-    """An image file as uint8 grey or BGR (alpha dropped, 16-bit scaled); None if unreadable.
+    """An image file as uint8 grey or BGR (alpha dropped, 16-bit scaled); None if the file is
+    not an image OpenCV can decode (empty, another format, corrupt).
 
-    16-bit images keep their levels (the top 8 bits, as a camera's 8-bit output would): a
-    min-max stretch would turn noise 2 levels deep into full contrast, and min_contrast with
-    it. Float images (no fixed range) are stretched from their minimum to their maximum.
+    16-bit images keep their levels (the top 8 bits, as a camera's 8-bit output would, and as
+    the service reads a 16-bit PNG): a min-max stretch would turn noise 2 levels deep into full
+    contrast, and min_contrast with it. Images of any other depth (float, 32-bit: no fixed
+    range) are stretched from their minimum to their maximum.
+
+    Raises
+    ------
+    OSError
+        The file cannot be read (missing, a directory, no permission).
     """
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    # The bytes first, then decode: a missing file is then an OSError that says so, and
+    # OpenCV does not print its own warning about it.
+    data = path.read_bytes()
+    if not data:
+        return None
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None:
         return None
     if image.ndim == 3 and image.shape[2] == 4:
@@ -98,12 +110,21 @@ def read_image(path: Path) -> NDArray[np.uint8] | None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point; returns the process exit code (0 ok or no grasp, 2 bad input)."""
+    """Entry point; returns the process exit code: 0 when the image was planned (status ok,
+    no_grasp or no_part), 2 on an unreadable file, a planner error or an unwritable output."""
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     args = build_parser().parse_args(argv)
-    image = read_image(args.image)
+    try:
+        image = read_image(args.image)
+    except OSError as exc:
+        print(f"grasp-plan: cannot read {args.image}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     if image is None:
-        print(f"grasp-plan: cannot read an image from {args.image}", file=sys.stderr)
+        print(
+            f"grasp-plan: cannot read an image from {args.image}: not an image file OpenCV "
+            "can decode",
+            file=sys.stderr,
+        )
         return 2
     try:
         gripper = Gripper(args.max_opening, args.finger_width, args.finger_thickness)

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import errno
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -11,6 +13,8 @@ import cv2
 import numpy as np
 import pytest
 
+from planner_core import Reason
+from planner_core.overlay import FINGER, GRASP, OUTLINE, REASON_COLOURS
 from planner_core.scenes import demo_scene
 
 
@@ -122,3 +126,73 @@ def test_a_16_bit_image_keeps_its_levels(tmp_path: Path) -> None:
     back = read_image(wide)
     assert back is not None
     np.testing.assert_array_equal(back, scene)  # x257 >> 8 is the 8-bit image again
+
+
+@pytest.mark.parametrize("kind", ["missing", "directory"])
+def test_a_file_that_cannot_be_read_is_one_line_naming_the_os_error(
+    tmp_path: Path, kind: str
+) -> None:
+    """OpenCV printed its own warning first, and the message did not say why."""
+    path = tmp_path / "frame.png"
+    if kind == "directory":
+        path.mkdir()
+    proc = _run(str(path))
+    assert proc.returncode == 2
+    why = os.strerror(errno.EISDIR if kind == "directory" else errno.ENOENT)
+    assert proc.stderr == f"grasp-plan: cannot read {path}: {why}\n"
+    assert proc.stdout == ""
+
+
+def test_not_an_image_is_one_line_saying_so(tmp_path: Path) -> None:
+    for name, data in (("empty.png", b""), ("notes.png", b"not a png")):
+        path = tmp_path / name
+        path.write_bytes(data)
+        proc = _run(str(path))
+        assert proc.returncode == 2
+        assert proc.stderr == (
+            f"grasp-plan: cannot read an image from {path}: not an image file OpenCV can decode\n"
+        )
+
+
+def test_no_part_and_no_grasp_exit_0(scene_png: Path, tmp_path: Path) -> None:
+    empty = tmp_path / "empty.png"
+    cv2.imwrite(str(empty), np.full((100, 100), 128, np.uint8))
+    proc = _run(str(empty))
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("status: no_part")
+    proc = _run(str(scene_png), "--max-opening", "10")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("status: no_grasp")
+    assert "part #0: no acceptable grasp" in proc.stdout
+
+
+def test_the_overlay_shows_the_grasp_fingers_and_rejected_candidates(
+    scene_png: Path, tmp_path: Path
+) -> None:
+    """What the README says the overlay shows: the chosen grasp's centre and axis (green), both
+    finger rectangles (blue) outside the jaw gap, the outline (yellow); candidates wider than
+    the opening in magenta."""
+    overlay = tmp_path / "ok.png"
+    proc = _run(str(scene_png), "--json", "--overlay", str(overlay))
+    assert proc.returncode == 0, proc.stderr
+    grasp = json.loads(proc.stdout)["grasp"]
+    img = cv2.imread(str(overlay)).astype(int)
+
+    def at(p: np.ndarray) -> np.ndarray:
+        x, y = np.rint(p).astype(int)
+        return np.asarray(img[y, x])
+
+    p1, p2 = np.array(grasp["p1"]), np.array(grasp["p2"])
+    axis = (p2 - p1) / np.linalg.norm(p2 - p1)
+    assert tuple(at((p1 + p2) / 2)) == GRASP
+    # The middle of each finger's outer face: thickness 10 px out from its contact.
+    for contact, out in ((p1, -axis), (p2, axis)):
+        assert np.abs(at(contact + 10 * out) - FINGER).sum() < 80
+    assert (np.abs(img - OUTLINE).sum(axis=2) == 0).sum() > 300
+
+    narrow = tmp_path / "narrow.png"
+    proc = _run(str(scene_png), "--max-opening", "40", "--overlay", str(narrow))
+    assert proc.returncode == 0, proc.stderr
+    img = cv2.imread(str(narrow)).astype(int)
+    assert (np.abs(img - REASON_COLOURS[Reason.WIDTH]).sum(axis=2) == 0).sum() > 200
+    assert (np.abs(img - GRASP).sum(axis=2) == 0).sum() == 0  # no grasp drawn
