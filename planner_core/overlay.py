@@ -80,7 +80,7 @@ def draw_overlay(
     trace : TraceRecorder, optional
         When given, also draws each part's boundary, the kept quadtree windows of every level
         (blue, lighter per level) and every candidate's first contact coloured by its fate
-        (:data:`REASON_COLOURS`).
+        (:data:`REASON_COLOURS`; the accepted ones drawn last, over the others).
 
     Returns
     -------
@@ -99,17 +99,21 @@ def draw_overlay(
                 cv2.rectangle(
                     canvas, _fixed((x0, y0)), _fixed((x1, y1)), colour, 1, cv2.LINE_8, _SHIFT
                 )
-        for batch in trace.candidates:
-            for (x, y), reason in zip(batch.p1, batch.reason, strict=True):
-                cv2.circle(
-                    canvas,
-                    _fixed((x, y)),
-                    2 * _SCALE,
-                    REASON_COLOURS[Reason(reason)],
-                    -1,
-                    cv2.LINE_AA,
-                    _SHIFT,
-                )
+        # The accepted candidates last, so that no rejected neighbour's dot hides them.
+        for accepted in (False, True):
+            for batch in trace.candidates:
+                for (x, y), reason in zip(batch.p1, batch.reason, strict=True):
+                    if (reason == Reason.ACCEPTED) != accepted:
+                        continue
+                    cv2.circle(
+                        canvas,
+                        _fixed((x, y)),
+                        2 * _SCALE,
+                        REASON_COLOURS[Reason(reason)],
+                        -1,
+                        cv2.LINE_AA,
+                        _SHIFT,
+                    )
     for part in result.parts:
         if part.grasp is not None:
             draw_grasp(canvas, part.grasp, gripper)

@@ -345,6 +345,9 @@ def _colour(rgb: tuple[int, int, int], alpha: float = 1.0) -> Color:
 
 
 _REASON_RGB = {r: REASON_COLOURS[r][::-1] for r in Reason}  # the overlay's BGR, as RGB
+# The accepted candidates are drawn last, over the others (a later annotation covers an
+# earlier one): no rejected neighbour's dot hides them.
+_DRAW_ORDER = sorted(Reason, key=lambda r: r == Reason.ACCEPTED)
 
 
 def _window_rgb(level: int) -> tuple[int, int, int]:
@@ -492,11 +495,9 @@ def level_annotations(bundle: PlanBundle) -> ImageAnnotations:
         by_part.setdefault(lv.part_index, []).append(lv)
         boxes = np.asarray(lv.windows_xyxy, dtype=np.float64).reshape(-1, 4)
         _window_loops(msg, boxes, lv.level)
-    for batch in bundle.candidates:
-        if not len(batch):
-            continue
-        drawn = np.isfinite(batch.p1).all(axis=1)
-        for reason in Reason:
+    batches = [(b, np.isfinite(b.p1).all(axis=1)) for b in bundle.candidates if len(b)]
+    for reason in _DRAW_ORDER:
+        for batch, drawn in batches:
             sel = (batch.reason == reason) & drawn
             if np.any(sel):
                 dots = _loop(

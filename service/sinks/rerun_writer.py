@@ -260,10 +260,14 @@ class RerunWriter:
             )
             drawn.add(f"{root}/windows/level_{level}")
             if batches:
-                p1 = np.concatenate([b.p1 for b in batches])
-                p2 = np.concatenate([b.p2 for b in batches])
-                cost = np.concatenate([b.cost for b in batches])
+                # The accepted candidates last: the viewer draws later points over earlier
+                # ones, and no rejected neighbour's dot must hide them.
                 reason = np.concatenate([b.reason for b in batches]).astype(np.uint16)
+                order = np.argsort(reason == int(Reason.ACCEPTED), kind="stable")
+                reason = reason[order]
+                p1 = np.concatenate([b.p1 for b in batches])[order]
+                p2 = np.concatenate([b.p2 for b in batches])[order]
+                cost = np.concatenate([b.cost for b in batches])[order]
                 # The reason's name comes from the annotation context (class ids): no
                 # per-candidate strings to build on this thread.
                 colours = _cost_colours(cost)

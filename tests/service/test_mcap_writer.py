@@ -423,6 +423,13 @@ def test_every_part_and_level_is_in_the_one_overlay_of_its_plan(tmp_path: Path) 
     }
     assert drawn == {(b.part_index, b.level) for b in plan.candidates}
     assert sorted(t.text.split(" ")[1] for t in ann.texts) == ["0", "1", "2"]  # a caption each
+    # The accepted candidates last: a later annotation is drawn over an earlier one, and an
+    # accepted dot was hidden by a rejected neighbour's drawn after it.
+    reasons = [{kv.key: kv.value for kv in p.metadata}["reason"] for p in dots]
+    accepted = [r == Reason.ACCEPTED.label for r in reasons]
+    assert any(accepted)
+    assert not all(accepted)
+    assert accepted == sorted(accepted)
 
 
 def test_a_frame_without_parts_clears_the_previous_overlays(tmp_path: Path) -> None:

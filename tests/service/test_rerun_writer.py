@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner_core import Gripper, PlannerConfig, plan_grasp
+from planner_core import Gripper, PlannerConfig, Reason, plan_grasp
 from planner_core.scenes import demo_scene
 from service.sinks.base import PlanBundle, PlanContext, PlanRecorder
 from service.sinks.rerun_writer import RerunWriter
@@ -217,7 +217,40 @@ def test_overlays_sit_on_the_pixels_they_name(tmp_path: Path) -> None:
             column = batch.column(batch.schema.get_field_index("Points2D:positions"))
             logged += [p for row in column.to_pylist() for p in row]
     want = next(b for b in rec.bundle.candidates if b.level == 1).p1
-    np.testing.assert_allclose(np.array(logged), want + 0.5, atol=1e-4)
+    # (In another order: the accepted ones are drawn last, see the test below.)
+    got = np.array(logged)
+    np.testing.assert_allclose(
+        got[np.lexsort(got.T)], (want + 0.5)[np.lexsort((want + 0.5).T)], atol=1e-4
+    )
+
+
+def test_accepted_candidates_are_drawn_over_the_rejected(tmp_path: Path) -> None:
+    """The viewer draws a later point over an earlier one: an accepted candidate whose dot
+    came before a rejected neighbour's was hidden by it. Accepted ones are logged last."""
+    img = np.ascontiguousarray(demo_scene("u_shape").image)
+    rec = PlanRecorder(PlanContext("cam0", 0, 0, img, Gripper()))
+    plan_grasp(img, config=PlannerConfig(early_stop=False, max_level=3), trace=rec)
+    path = tmp_path / "order.rrd"
+    writer = RerunWriter(path)
+    writer.write(rec.bundle)
+    writer.close()
+    classes: dict[str, list[int]] = collections.defaultdict(list)
+    for chunk in rerun_chunk.RrdReader(path).store().stream():
+        entity = str(chunk.entity_path)
+        if entity.startswith("/camera/cam0/candidates/"):
+            batch = chunk.to_record_batch()
+            column = batch.column(batch.schema.get_field_index("Points2D:class_ids"))
+            classes[entity] += [c for row in column.to_pylist() for c in row]
+    assert len(classes) == 3
+    mixed = 0
+    for entity, ids in classes.items():
+        accepted = [c == Reason.ACCEPTED for c in ids]
+        assert accepted == sorted(accepted), entity  # all the accepted ones at the end
+        mixed += 0 < sum(accepted) < len(accepted)
+    assert mixed  # some level has both
+    for level, entity_ids in enumerate(sorted(classes.items()), start=1):
+        want = np.concatenate([b.reason for b in rec.bundle.candidates if b.level == level])
+        assert sorted(entity_ids[1]) == sorted(want.tolist())
 
 
 def test_a_plan_with_fewer_levels_clears_the_deeper_ones(tmp_path: Path) -> None:
