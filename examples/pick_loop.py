@@ -7,6 +7,11 @@ simulated here (a reach annulus around the robot base, and ``--unreachable-first
 the first N candidates fail as if the motion planner had refused them); a real cell calls its
 robot's IK instead.
 
+Each frame is asked for by its id, counted up from the clock in ms (``time.time_ns() //
+10**6``) rather than from 0: the service keeps a camera's last frames by id, so a loop started
+again from 0 could be answered on its previous run's frame with that id (a part already
+picked) before the new frame arrived.
+
 Needs a service whose camera is calibrated (``[cameras.NAME]`` in its config; see
 ``grasp-calibrate``). Prints one JSON line per cycle::
 
@@ -109,13 +114,16 @@ def pick_cycle(
     publisher: CameraPublisher,
     image: Path,
     *,
-    frame_id: int,
+    frame_id: int | None = None,
     robot: SimulatedRobot,
     robot_from_table: FloatArray,
     gripper: dict[str, float],
     top_k: int = 3,
 ) -> dict[str, object]:
-    """One cycle: publish, plan, map, try the grasps in order. A JSON-able report."""
+    """One cycle: publish, plan, map, try the grasps in order. A JSON-able report.
+
+    ``frame_id`` None: the publisher's next id (it must not repeat one the service keeps).
+    """
     info = publisher.publish_file(image, frame_id=frame_id)
     reply = _plan_published(client, publisher.camera, info.frame_id, top_k=top_k, gripper=gripper)
     # (An uncalibrated camera never gets here: a gripper in mm is refused with BadRequest.)
@@ -185,15 +193,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         with (
             GraspClient(args.cell, connect=connect, timeout_s=args.timeout) as client,
-            CameraPublisher(args.camera, cell=args.cell, connect=connect) as publisher,
+            CameraPublisher(
+                args.camera, cell=args.cell, connect=connect, first_frame_id=time.time_ns() // 10**6
+            ) as publisher,
         ):
             client.wait_for_service()
-            for cycle in range(args.cycles):
+            for _ in range(args.cycles):
                 report = pick_cycle(
                     client,
                     publisher,
                     args.image,
-                    frame_id=cycle,
                     robot=robot,
                     robot_from_table=robot_from_table_pose(x, y, z, yaw),
                     gripper=gripper,

@@ -391,9 +391,8 @@ def test_requests_the_client_cannot_send_are_protocol_errors(tmp_path: Path) -> 
     with pytest.raises(ProtocolError, match="cannot read the image") as info:
         encode_file(tmp_path / "missing.png")
     assert info.value.code == "bad_image"
-    req = PlanRequest(camera="cam0", config={"x": {1, 2}})
     with pytest.raises(ProtocolError, match="must be JSON values") as info:
-        req.to_json()
+        PlanRequest(camera="cam0", config={"x": {1, 2}})  # refused when made, not when sent
     assert info.value.code == "bad_request"
 
 

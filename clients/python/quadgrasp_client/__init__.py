@@ -2,8 +2,10 @@
 
 >>> from quadgrasp_client import CameraPublisher, GraspClient
 >>> with CameraPublisher("cam0") as cam, GraspClient() as client:  # doctest: +SKIP
-...     cam.publish(frame)
-...     print(client.plan("cam0").grasp)
+...     info = cam.publish(frame)  # asynchronous: FrameNotFound (or UnknownCamera) until there
+...     print(client.plan("cam0", frame_id=info.frame_id).grasp)
+
+(The README's example waits for the frame and gives ids that do not repeat.)
 """
 
 from quadgrasp_client.client import AsyncGraspClient, GraspClient

@@ -11,7 +11,7 @@ class ProtocolError(QuadgraspError, ValueError):
     """A name, request, attachment or reply does not follow the wire contract.
 
     ``code`` is the wire error code the service answers such input with (``bad_request`` or
-    ``bad_image``).
+    ``bad_image``; ``too_large`` for JSON over its size limit).
     """
 
     def __init__(self, message: str, *, code: str = "bad_request") -> None:

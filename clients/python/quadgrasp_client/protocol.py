@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 import re
 from dataclasses import dataclass, field
 from typing import Any, Literal, get_args
@@ -311,6 +312,9 @@ class PartSelector:
 
     On the wire: ``"part": 3`` (an index), or an object with one of the kinds as its only key,
     e.g. ``{"near_px": [320, 240]}`` or ``{"roi_px": [0, 0, 320, 480]}``.
+
+    The numbers may be any real numbers but bools, numpy's included (``np.int64``,
+    ``np.float32``, ...): they are kept as Python ints (integers) and floats (the rest).
     """
 
     kind: PartKind
@@ -326,8 +330,13 @@ class PartSelector:
         if not (isinstance(v, tuple) and len(v) == n):
             raise ProtocolError(f"request.part.{self.kind} needs {n} numbers, got {v!r}"[:200])
         for x in v:
-            if isinstance(x, bool) or not isinstance(x, int | float) or not _finite(x):
-                raise ProtocolError(f"request.part.{self.kind} must be finite numbers"[:200])
+            if isinstance(x, bool) or not isinstance(x, numbers.Real) or not _finite(x):
+                raise ProtocolError(
+                    f"request.part.{self.kind} must be finite numbers, got {v!r}"[:200]
+                )
+        # numpy scalars (a centroid, a detection) as plain numbers: the wire form is JSON.
+        v = tuple(int(x) if isinstance(x, numbers.Integral) else float(x) for x in v)
+        object.__setattr__(self, "value", v)
         if self.kind == "index" and not (isinstance(v[0], int) and 0 <= v[0] <= 1_000_000):
             raise ProtocolError("request.part index must be an integer in [0, 1000000]")
         if self.kind == "roi_px" and not (v[2] > 0 and v[3] > 0):
@@ -337,12 +346,12 @@ class PartSelector:
 
     @staticmethod
     def of(value: PartSelector | int | None) -> PartSelector | None:
-        """An index, a selector or None, as a selector (or None)."""
+        """An index (an int, numpy's too), a selector or None, as a selector (or None)."""
         if value is None or isinstance(value, PartSelector):
             return value
-        if isinstance(value, bool) or not isinstance(value, int):
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
             raise ProtocolError(f"part must be an index or a PartSelector, got {value!r}"[:200])
-        return PartSelector("index", (value,))
+        return PartSelector("index", (int(value),))
 
     @property
     def index(self) -> int | None:
@@ -399,6 +408,7 @@ class PlanRequest:
         Overrides of ``planner_core.Gripper`` / ``PlannerConfig`` fields by name. The gripper
         may also be given in millimetres (``max_opening_mm``, ``finger_width_mm``,
         ``finger_thickness_mm``) for a calibrated camera, each size in px or mm, not both.
+        Values must be JSON values, numbers finite (else ProtocolError, at once).
     request_id : str or None
         Echoed in the reply; the client sets one per query to match replies to requests.
     image : FrameInfo or None
@@ -434,9 +444,12 @@ class PlanRequest:
         both = [f for f in mm if f.replace("_mm", "_px") in self.gripper]
         if both:
             raise ProtocolError(f"request.gripper gives {both} both in mm and in px")
+        # Refused here, at once, not when the query is sent (after waiting for a service).
+        self.to_json()
 
     def to_json(self) -> bytes:
-        """The query payload bytes (ProtocolError if an override is not finite)."""
+        """The query payload bytes (ProtocolError if an override is not finite, or not a
+        JSON value; a request is checked so when it is made)."""
         obj: dict[str, Any] = {"v": PROTOCOL_VERSION, "camera": self.camera}
         if self.frame_id is not None:
             obj["frame_id"] = self.frame_id

@@ -11,6 +11,7 @@ import numpy as np
 import zenoh
 from numpy.typing import NDArray
 
+from quadgrasp_client.errors import QuadgraspError
 from quadgrasp_client.frames import encode_array, encode_file
 from quadgrasp_client.protocol import DEFAULT_PREFIX, FrameInfo, Keys
 from quadgrasp_client.session import (
@@ -25,9 +26,19 @@ from quadgrasp_client.session import (
 class CameraPublisher:
     """Publishes one camera's frames (numpy arrays or PNG/JPEG files).
 
-    Frame ids count up from ``first_frame_id`` unless given per frame. ``connect``, ``mode``,
-    ``listen``, ``connect_timeout_s``, ``tls`` and ``credentials`` are those of
+    Frame ids count up from ``first_frame_id`` unless given per frame. Publishing is
+    asynchronous: to plan on the frame just published, ask for its ``frame_id`` (and retry on
+    FrameNotFound or UnknownCamera until it is there), since the latest the service has may
+    still be the one before. The service keeps each camera's last frames by id, a repeated id
+    replacing the frame it had: a publisher started again from 0 while the service runs could
+    have a query for frame 0 answered on the old frame 0, if it comes before the new one. A
+    controller that may restart gives ids that do not repeat, e.g.
+    ``first_frame_id=time.time_ns() // 10**6`` (the clock in ms: below 2**53, which JSON
+    readers keep exactly). ``connect``, ``mode``, ``listen``, ``connect_timeout_s``, ``tls``
+    and ``credentials`` are those of
     :func:`quadgrasp_client.session.open_session`; ``session`` uses an open session instead.
+    :meth:`close` (or leaving the ``with`` block) ends it; closing again does nothing, and
+    publishing after it raises QuadgraspError.
 
     Examples
     --------
@@ -63,15 +74,29 @@ class CameraPublisher:
             tls=tls,
             credentials=credentials,
         )
-        # Frames must not be dropped silently: block rather than drop under congestion.
-        self._publisher = self._session.declare_publisher(
-            self.key, congestion_control=zenoh.CongestionControl.BLOCK
-        )
+        try:
+            # Frames must not be dropped silently: block rather than drop under congestion.
+            self._publisher = self._session.declare_publisher(
+                self.key, congestion_control=zenoh.CongestionControl.BLOCK
+            )
+        except zenoh.ZError as exc:  # e.g. a ``session`` that is closed
+            if self._own_session:
+                self._session.close()
+            raise QuadgraspError(f"cannot publish on {self.key}: {exc}") from exc
         self._next_id = first_frame_id
+        self._closed = False
+
+    def _check_open(self) -> None:
+        """QuadgraspError once closed."""
+        if self._closed:
+            raise QuadgraspError(f"the publisher of camera {self.camera!r} is closed")
 
     def _put(self, data: bytes, info: FrameInfo) -> FrameInfo:
         """Send one frame."""
-        self._publisher.put(data, attachment=info.to_json())
+        try:
+            self._publisher.put(data, attachment=info.to_json())
+        except zenoh.ZError as exc:  # e.g. a ``session`` given to it, closed since
+            raise QuadgraspError(f"cannot publish on {self.key}: {exc}") from exc
         self._next_id = info.frame_id + 1
         return info
 
@@ -84,6 +109,7 @@ class CameraPublisher:
         color_order: str = "bgr",
     ) -> FrameInfo:
         """Publish a numpy frame (HxW mono8, or HxWx3 in ``color_order``); its description."""
+        self._check_open()
         data, info = encode_array(
             frame,
             frame_id=self._next_id if frame_id is None else frame_id,
@@ -96,13 +122,18 @@ class CameraPublisher:
         self, path: str | Path, *, frame_id: int | None = None, stamp_ns: int | None = None
     ) -> FrameInfo:
         """Publish a PNG or JPEG file as it is; its description."""
+        self._check_open()
         data, info = encode_file(
             path, frame_id=self._next_id if frame_id is None else frame_id, stamp_ns=stamp_ns
         )
         return self._put(data, info)
 
     def close(self) -> None:
-        """Undeclare the publisher and close the session (if this publisher opened it)."""
+        """Undeclare the publisher and close the session (if this publisher opened it);
+        closing again does nothing."""
+        if self._closed:
+            return
+        self._closed = True
         try:
             self._publisher.undeclare()
         finally:

@@ -22,8 +22,9 @@ class Grasp:
     """A grasp in image pixels (x = column, y = row, origin at the top-left pixel's centre).
 
     ``p1``/``p2`` are the contacts, ``angle_rad`` the closing axis p1 -> p2 mod pi,
-    ``width_px`` the jaw gap at contact, ``cost`` the paper's cost (acceptable <= 0.7),
-    ``features`` its terms, ``level`` the quadtree level it was found at.
+    ``width_px`` the jaw gap at contact, ``cost`` the paper's cost (acceptable at or below
+    ``accept_cost``, 0.7 by default), ``features`` its terms, ``level`` the quadtree level it
+    was found at, ``part_index`` the ``index`` of the part gripped.
     """
 
     p1: Point
