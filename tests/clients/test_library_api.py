@@ -118,3 +118,33 @@ def test_a_closed_publisher_closes_again_quietly_and_refuses_frames(
     session.close()
     with pytest.raises(QuadgraspError, match="cannot publish"):
         CameraPublisher("cam0", session=session)
+
+
+def test_a_closed_client_closes_again_quietly_and_refuses_queries(
+    service: ServiceProcess,
+) -> None:
+    """As the publisher: close() then leaving the ``with`` block raised zenoh's ZError
+    ("Undeclared subscriber"), and a query after close() zenoh's "session closed"."""
+    with GraspClient(connect=[service.endpoint], timeout_s=10) as client:
+        client.wait_for_service()
+        client.close()
+        client.close()
+        for call in (lambda: client.plan("cam0"), client.health, client.wait_for_service):
+            with pytest.raises(QuadgraspError, match="closed"):
+                call()
+
+    async def run() -> None:
+        async with AsyncGraspClient(connect=[service.endpoint], timeout_s=10) as client:
+            await client.wait_for_service()
+            await client.close()
+            await client.close()
+            with pytest.raises(QuadgraspError, match="closed"):
+                await client.plan("cam0")
+            with pytest.raises(QuadgraspError, match="closed"):
+                await client.health()
+
+    asyncio.run(run())
+    session = open_session(connect=[service.endpoint])
+    session.close()
+    with pytest.raises(QuadgraspError, match="cannot watch"):
+        GraspClient(session=session)

@@ -25,6 +25,7 @@ from quadgrasp_client.errors import (
     Busy,
     GraspTimeout,
     ProtocolError,
+    QuadgraspError,
     ServiceUnavailable,
     service_error,
 )
@@ -92,9 +93,15 @@ class _ClientCore:
         self._outstanding: dict[str, int] = {}  # this client's queries in flight, by service
         # What to call when a service's token goes, per service: its queries in flight.
         self._watchers: dict[str, list[Callable[[], None]]] = {}
-        self._tokens = self._session.liveliness().declare_subscriber(
-            self.keys.services, self._on_token, history=True
-        )
+        try:
+            self._tokens = self._session.liveliness().declare_subscriber(
+                self.keys.services, self._on_token, history=True
+            )
+        except zenoh.ZError as exc:  # e.g. a ``session`` that is closed
+            if self._own_session:
+                self._session.close()
+            raise QuadgraspError(f"cannot watch the services of {self.keys.cell}: {exc}") from exc
+        self._closed = False
 
     def _on_token(self, sample: zenoh.Sample) -> None:
         """Track service instances appearing and disappearing."""
@@ -141,7 +148,9 @@ class _ClientCore:
 
     def _timeout(self, timeout_s: float | None) -> float:
         """A call's timeout: the client's default, or ``timeout_s`` checked as the
-        constructor checks it."""
+        constructor checks it. Every call asks for it first: QuadgraspError once closed."""
+        if self._closed:
+            raise QuadgraspError(f"this client of cell {self.keys.cell!r} is closed")
         return self.timeout_s if timeout_s is None else checked_timeout("timeout_s", timeout_s)
 
     def services(self) -> list[str]:
@@ -260,7 +269,10 @@ class _ClientCore:
         return value
 
     def _close(self) -> None:
-        """Undeclare and close what this client opened."""
+        """Undeclare and close what this client opened; closing again does nothing."""
+        if self._closed:
+            return
+        self._closed = True
         try:
             self._tokens.undeclare()
         finally:
@@ -601,7 +613,8 @@ class GraspClient(_ClientCore):
         raise gone.no_reply(what, timeout_s)
 
     def close(self) -> None:
-        """Close the session (if this client opened it)."""
+        """Close the session (if this client opened it). Closing again does nothing; a query
+        after it raises QuadgraspError."""
         self._close()
 
     def __enter__(self) -> Self:
@@ -753,7 +766,8 @@ class AsyncGraspClient(_ClientCore):
             return self._health(reply, what, t)
 
     async def close(self) -> None:
-        """Close the session (if this client opened it)."""
+        """Close the session (if this client opened it). Closing again does nothing; a query
+        after it raises QuadgraspError."""
         self._close()
 
     async def __aenter__(self) -> Self:
