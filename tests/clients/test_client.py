@@ -105,14 +105,18 @@ def test_a_service_that_never_answers_times_out() -> None:
         with GraspClient(connect=[endpoint], timeout_s=0.5) as client:
             client.wait_for_service(5)
             t0 = time.monotonic()
-            with pytest.raises(GraspTimeout):
+            with pytest.raises(GraspTimeout) as info:
                 client.plan("cam0")
             assert time.monotonic() - t0 < 3
+            # The query's timeout, not what was left of it when the attempt was sent.
+            assert info.value.timeout_s == 0.5
+            assert "no reply within 0.5 s" in str(info.value)
 
         async def run() -> None:
             async with AsyncGraspClient(connect=[endpoint], timeout_s=0.5) as client:
-                with pytest.raises(GraspTimeout):
+                with pytest.raises(GraspTimeout) as info:
                     await client.plan("cam0")
+                assert info.value.timeout_s == 0.5
 
         asyncio.run(run())
     finally:

@@ -415,14 +415,19 @@ class _Attempts:
         return self._asking, self.left()
 
     def failed(self, sid: str, exc: GraspTimeout | Busy) -> None:
-        """Note a failure; re-raise ``exc`` unless another live replica should be asked."""
+        """Note a failure; re-raise ``exc`` unless another live replica should be asked (a
+        timeout as the query's, of its whole ``timeout_s``: the attempt had what was left)."""
         self._done()
         self._tried.add(sid)
-        if self._service_id is not None:
-            raise exc
         with self._core._lock:
-            if not any(s not in self._tried for s in self._core._live):
-                raise exc
+            last = self._service_id is not None or not any(
+                s not in self._tried for s in self._core._live
+            )
+        if not last:
+            return
+        if isinstance(exc, GraspTimeout) and exc.timeout_s != self._timeout_s:
+            raise GraspTimeout(exc.what, self._timeout_s, reason=exc.reason) from exc
+        raise exc
 
 
 class GraspClient(_ClientCore):
