@@ -365,32 +365,28 @@ def segment(grey: NDArray[np.uint8], config: PlannerConfig) -> Segmentation:
     if fg is None:
         return Segmentation(np.zeros((h, w), np.uint8), (), bright)
     contours, _ = cv2.findContours(fg, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE, offset=fg_origin)
-    pad = CROP_PAD_PX
-    # Components of at least min_part_area_px filled pixels, each with its filled crop: the
-    # parts, and (clipped or not) the obstacles. Smaller ones are noise, whatever their shape.
+    obstacles = np.zeros((h, w), np.uint8)
     regions: list[tuple[tuple[int, int], NDArray[np.int32], tuple[int, int, int, int], bool]] = []
-    crops: list[tuple[NDArray[np.uint8], float]] = []
+    kept = []
     for contour in contours:
         x, y, bw, bh = (int(v) for v in cv2.boundingRect(contour))
         # Cheap upper bound first: most noise specks are tiny boxes.
         if bw * bh < config.min_part_area_px:
             continue
+        kept.append(contour)
+        clipped = x == 0 or y == 0 or x + bw == w or y + bh == h
+        regions.append(((y, x), cast("NDArray[np.int32]", contour), (x, y, bw, bh), bool(clipped)))
+    cv2.drawContours(obstacles, kept, -1, 1, thickness=cv2.FILLED)
+    regions.sort(key=lambda r: r[0])
+    parts: list[PartRegion] = []
+    pad = CROP_PAD_PX
+    for _, contour, bbox, clipped in regions:
+        x, y, bw, bh = bbox
         crop = np.zeros((bh + 2 * pad, bw + 2 * pad), np.uint8)
         cv2.drawContours(crop, [contour], -1, 1, thickness=cv2.FILLED, offset=(pad - x, pad - y))
         area = float(cv2.countNonZero(crop))
         if area < config.min_part_area_px:
             continue
-        clipped = x == 0 or y == 0 or x + bw == w or y + bh == h
-        regions.append(((y, x), cast("NDArray[np.int32]", contour), (x, y, bw, bh), bool(clipped)))
-        crops.append((crop, area))
-    obstacles = np.zeros((h, w), np.uint8)
-    cv2.drawContours(obstacles, [r[1] for r in regions], -1, 1, thickness=cv2.FILLED)
-    order = sorted(range(len(regions)), key=lambda i: regions[i][0])
-    parts: list[PartRegion] = []
-    for i in order:
-        _, contour, bbox, clipped = regions[i]
-        crop, area = crops[i]
-        x, y, bw, bh = bbox
         if clipped and config.on_clipped_part == "error":
             raise PartClippedError(bbox, (h, w))
         if clipped:

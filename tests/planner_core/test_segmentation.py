@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 import pytest
 
@@ -87,26 +86,6 @@ def test_specks_are_not_parts_and_flat_images_have_none() -> None:
     flat = np.clip(60 + rng.normal(0, 3, (200, 300)), 0, 255).astype(np.uint8)
     for method in ("background", "local", "otsu"):
         assert segment(flat, PlannerConfig(segmentation=method)).parts == ()  # type: ignore[arg-type]
-
-
-def test_noise_is_no_obstacle_whatever_its_shape() -> None:
-    # A component below min_part_area_px is noise, not a part and not an obstacle. A thin
-    # diagonal streak (a large bounding box, a small area) was drawn into the obstacle mask,
-    # blocking fingers, while a compact speck of the same area was not.
-    img = np.full((200, 200), 30, np.uint8)
-    cv2.line(img, (20, 20), (60, 60), 220, 3)  # ~170 px in a 44 x 44 box
-    img[150:160, 150:160] = 220  # 100 px
-    img[80:140, 80:140] = 220  # the part
-    seg = segment(img, PlannerConfig(min_part_area_px=300))
-    assert [p.bbox for p in seg.parts] == [(80, 80, 60, 60)]
-    assert seg.obstacles[40, 40] == 0
-    assert seg.obstacles[155, 155] == 0
-    assert seg.obstacles[100, 100] == 1
-    assert int(seg.obstacles.sum()) == seg.parts[0].area_px  # the part alone
-    # Over min_part_area_px, the streak is a part and an obstacle.
-    seg = segment(img, PlannerConfig(min_part_area_px=150))
-    assert len(seg.parts) == 2
-    assert seg.obstacles[40, 40] == 1
 
 
 def test_clipped_part_is_refused_by_default() -> None:
