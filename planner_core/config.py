@@ -207,7 +207,9 @@ class PlannerConfig(_FromDict):
     background_degree : int
         Polynomial degree of the illumination surface for ``"background"`` (0..4). Default 2.
     min_part_area_px : int
-        Connected components smaller than this (pixels, >= 1) are noise, not parts. Default 150.
+        Connected components smaller than this (pixels, >= 1) are noise, not parts. They
+        still block the fingers unless their bounding box is smaller too (a thin diagonal rod
+        is in the way however few its pixels). Default 150.
     collision_tolerance_px : int
         Part pixels a finger rectangle may cover before it is a collision (the paper's "small
         number", absorbing quantisation at the contact), >= 0. Default 3.

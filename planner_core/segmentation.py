@@ -78,6 +78,9 @@ class Segmentation:
     ----------
     obstacles : numpy.ndarray
         HxW uint8, 1 where any part (clipped or not, holes filled) lies: what fingers must avoid.
+        Also every component whose bounding box covers ``min_part_area_px`` though its pixels
+        do not (a thin rod or cable across the box): too small to plan on, not too small to
+        hit; only components in a smaller box are left out as noise.
     parts : tuple of PartRegion
         Parts of at least ``min_part_area_px``, in index order; clipped ones excluded when the
         config says ``on_clipped_part="skip"``.
