@@ -51,7 +51,13 @@ from typing import Any
 import zenoh
 from quadgrasp_client.errors import ProtocolError, QuadgraspError
 from quadgrasp_client.protocol import Keys, check_name, check_prefix
-from quadgrasp_client.session import Mode, reachability, zenoh_config
+from quadgrasp_client.session import (
+    Mode,
+    SessionConfigError,
+    check_endpoints,
+    reachability,
+    zenoh_config,
+)
 
 from service.calibration import TableMapping
 from service.errors import ConfigError
@@ -105,6 +111,10 @@ class ZenohSettings:
                 raise ConfigError(
                     f"zenoh.{name}", f"endpoints look like tcp/HOST:PORT, got {list(value)!r}"
                 )
+            try:  # as Zenoh parses them: --check-config passed "tcp/", which cannot start
+                check_endpoints(f"zenoh.{name}", value)
+            except SessionConfigError as exc:
+                raise ConfigError(f"zenoh.{name}", str(exc).split(": ", 1)[-1]) from exc
         if self.mode == "client" and not self.connect:
             raise ConfigError("zenoh.connect", "client mode needs at least one endpoint")
         if self.mode == "client" and self.listen:

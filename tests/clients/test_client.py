@@ -230,7 +230,7 @@ def test_cli_option_values_that_make_no_sense_are_usage_errors(
         + [[*cmd, *at, "--timeout", "1e12"] for cmd in (["health"], ["plan", "--camera", "c"])],
         "--connect": [["health", "--connect", "foo"], [*pub, "--connect", ""]],
         "--count": [[*pub, *at, "--count", n] for n in ("0", "-3")],
-        "--fps": [[*pub, *at, "--fps", f] for f in ("-5", "nan")],
+        "--fps": [[*pub, *at, "--fps", f] for f in ("-5", "nan", "1e-10")],
     }  # fmt: skip
     for option, runs in cases.items():
         for args in runs:

@@ -13,11 +13,14 @@ import pytest
 from quadgrasp_client import (
     AsyncGraspClient,
     CameraPublisher,
+    FrameNotFound,
     GraspClient,
     PartSelector,
     ProtocolError,
     QuadgraspError,
+    UnknownCamera,
 )
+from quadgrasp_client.protocol import PlanRequest
 from quadgrasp_client.session import open_session
 
 from tests.conftest import ServiceProcess, free_port
@@ -148,3 +151,50 @@ def test_a_closed_client_closes_again_quietly_and_refuses_queries(
     session.close()
     with pytest.raises(QuadgraspError, match="cannot watch"):
         GraspClient(session=session)
+
+
+def test_a_client_whose_shared_session_was_closed_raises_typed_errors(
+    service: ServiceProcess,
+) -> None:
+    # The session given to the client closed behind its back: zenoh's "session closed"
+    # escaped from plan() and health().
+    session = open_session(connect=[service.endpoint])
+    client = GraspClient(session=session, timeout_s=5)
+    client.wait_for_service()
+    session.close()
+    with pytest.raises(QuadgraspError, match="cannot send it"):
+        client.plan("cam0", service_id=client.services()[0])
+    with pytest.raises(QuadgraspError, match="cannot send it"):
+        client.health(client.services()[0])
+
+
+def test_numpy_values_in_a_request_are_sent_as_python_ones(service: ServiceProcess) -> None:
+    # An opening computed with numpy, a frame id from an array: "request overrides must be
+    # JSON values", "frame_id must be a non-negative integer", "timeout_s must be a finite
+    # number" before.
+    image = _two_parts()
+    with (
+        CameraPublisher("cam0", connect=[service.endpoint]) as cam,
+        GraspClient(connect=[service.endpoint], timeout_s=np.float32(10.0)) as client,
+    ):
+        client.wait_for_service()
+        info = cam.publish(image, frame_id=np.int64(41))
+        assert info.frame_id == 41
+        for _ in range(100):
+            try:
+                reply = client.plan(
+                    "cam0",
+                    frame_id=np.int64(41),
+                    top_k=np.int64(2),
+                    gripper={"max_opening_px": np.float32(200.0)},
+                    config={"max_level": np.int64(4), "early_stop": np.bool_(True)},
+                    timeout_s=np.float64(10.0),
+                )
+                break
+            except (FrameNotFound, UnknownCamera):
+                time.sleep(0.05)
+        assert reply.frame_id == 41
+        assert reply.status == "ok"
+        assert all(len(p.grasps) <= 2 for p in reply.parts)
+    with pytest.raises(ProtocolError, match="top_k"):
+        PlanRequest(camera="cam0", top_k=np.bool_(True))

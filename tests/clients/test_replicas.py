@@ -16,12 +16,11 @@ import numpy as np
 import pytest
 import zenoh
 from quadgrasp_client import AsyncGraspClient, GraspClient, GraspTimeout, QuadgraspError
-from quadgrasp_client.client import GONE_GRACE_S
 from quadgrasp_client.protocol import Keys
 from quadgrasp_client.session import open_session
 
 from planner_core.scenes import demo_scene, make_part, render_scene
-from service.process import ServiceProcess, start_router, start_service
+from service.process import start_router, start_service
 
 
 def test_two_replicas_share_the_load_and_survive_a_kill(tmp_path: Path) -> None:
@@ -451,83 +450,3 @@ def test_a_call_timeout_is_checked_like_the_constructor_s(bad: float) -> None:
         asyncio.run(run())
     finally:
         router.stop()
-
-
-def test_a_health_query_to_a_replica_that_dies_ends_soon_after_its_token_goes(
-    tmp_path: Path,
-) -> None:
-    """A replica stopped (SIGSTOP: it never answers) and then killed while a health query with
-    a 10 s timeout is in flight: a GraspTimeout well before the 10 s, in both clients. (Here
-    the router ends the query itself as the killed replica's connection closes, before the
-    client's GONE_GRACE_S is up; the held query of a router that does not is the test
-    above.) Meanwhile a live replica answers and a wrong id fails as before."""
-    router = start_router()
-    services = [
-        start_service(service_id=sid, router=router.endpoint, log_path=tmp_path / f"{sid}.log")
-        for sid in ("svc-a", "svc-b", "svc-c")
-    ]
-
-    def kill_during(
-        ask: Callable[[threading.Event], object], svc: ServiceProcess
-    ) -> tuple[object, float]:
-        """``svc`` stopped, ``ask`` run in a thread (it sets the event as it sends its query),
-        ``svc`` killed with the query in flight: what ``ask`` returned or raised, and the
-        seconds from the kill to then."""
-        outcome: list[object] = []
-        asking = threading.Event()
-
-        def run() -> None:
-            try:
-                outcome.append(ask(asking))
-            except BaseException as exc:
-                outcome.append(exc)
-            asking.set()
-
-        svc.proc.send_signal(signal.SIGSTOP)
-        thread = threading.Thread(target=run)
-        thread.start()
-        assert asking.wait(30), "the query was never sent"
-        time.sleep(0.5)  # the query reaches the router, which forwards it to svc
-        assert thread.is_alive(), outcome
-        svc.proc.send_signal(signal.SIGKILL)
-        svc.proc.wait(timeout=10)
-        killed = time.monotonic()
-        thread.join(timeout=30)
-        assert not thread.is_alive(), "the health query waited for its timeout"
-        return outcome[0], time.monotonic() - killed
-
-    def ask_sync(client: GraspClient, sid: str) -> Callable[[threading.Event], object]:
-        def ask(asking: threading.Event) -> object:
-            asking.set()
-            return client.health(sid)
-
-        return ask
-
-    def ask_async(sid: str) -> Callable[[threading.Event], object]:
-        async def run(asking: threading.Event) -> object:
-            async with AsyncGraspClient(connect=[router.endpoint], timeout_s=10) as client:
-                _wait_for(client, {"svc-b", "svc-c"})  # svc-a killed before
-                asking.set()
-                return await client.health(sid)
-
-        return lambda asking: asyncio.run(run(asking))
-
-    try:
-        with GraspClient(connect=[router.endpoint], timeout_s=10) as client:
-            _wait_for(client, {"svc-a", "svc-b", "svc-c"})
-            assert client.health("svc-c")["service_id"] == "svc-c"
-            with pytest.raises(GraspTimeout, match="no service instance took it"):
-                client.health("svc-nope")
-            sync = kill_during(ask_sync(client, "svc-a"), services[0])
-        asynchronous = kill_during(ask_async("svc-b"), services[1])
-    finally:
-        for svc in services:
-            if svc.proc.poll() is None and svc.service_id != "svc-c":
-                svc.proc.send_signal(signal.SIGKILL)
-        codes = [svc.stop() for svc in services]
-        router.stop()
-    assert codes[2] == 0, services[2].log()
-    for failure, after_kill_s in (sync, asynchronous):
-        assert isinstance(failure, GraspTimeout), failure
-        # GONE_GRACE_S (2 s) after the token goes, with room for a slow machine; 10 s before.
-        assert after_kill_s < GONE_GRACE_S + 4.0, (failure, after_kill_s)

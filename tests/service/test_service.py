@@ -506,6 +506,9 @@ def test_check_config(tmp_path: Path) -> None:
             'listen = ["tcp/0.0.0.0:1"]\n',
             "a client listens nowhere",
         ),
+        # Endpoints Zenoh cannot parse passed the check, and the service then failed to start.
+        ('[zenoh]\nconnect = ["tcp/"]\n', "zenoh.connect): 'tcp/' is not a zenoh endpoint"),
+        ('[zenoh]\nlisten = ["/x"]\n', "zenoh.listen): '/x' is not a zenoh endpoint"),
     ],
 )
 def test_a_mistyped_config_is_a_config_error_not_a_traceback(

@@ -70,9 +70,11 @@ def _fps(text: str) -> float:
         value = float(text)
     except ValueError:
         value = math.nan
-    if not (math.isfinite(value) and value >= 0):
+    # (A rate so low that its period is beyond any wait is refused too: sleep would overflow.)
+    if not (math.isfinite(value) and (value == 0 or value >= 1.0 / MAX_TIMEOUT_S)):
         raise argparse.ArgumentTypeError(
-            f"expected frames a second, a number >= 0 (0: unpaced), got {text!r}"
+            f"expected frames a second, a number >= 0 (0: unpaced) and a period of at most "
+            f"{MAX_TIMEOUT_S:.0f} s, got {text!r}"
         )
     return value
 
@@ -347,9 +349,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         # The request is checked before the session opens: a mistake in it is reported at
         # once, not after waiting for an endpoint that may not answer.
         part, gripper = _part(args), _gripper(args.gripper)
-        PlanRequest(
+        PlanRequest(  # checked as it is made
             camera=args.camera, frame_id=args.frame_id, part=part, gripper=gripper, top_k=args.top_k
-        ).to_json()
+        )
         if args.image is not None:
             encode_file(args.image)
         with _client(args, connect, tls, credentials) as client:

@@ -280,6 +280,19 @@ class _ClientCore:
                 self._session.close()
 
 
+def _left(deadline: float, what: str, timeout_s: float) -> float:
+    """Seconds left until ``deadline`` (monotonic), or the GraspTimeout of ``timeout_s``."""
+    left = deadline - time.monotonic()
+    if left <= 0:
+        raise GraspTimeout(what, timeout_s)
+    return left
+
+
+def _session_error(what: str, exc: zenoh.ZError) -> QuadgraspError:
+    """A query that Zenoh refused to send (its session is closed, ...)."""
+    return QuadgraspError(f"{what}: the zenoh session cannot send it: {exc}")
+
+
 def ended_without_reply(what: str, timeout_s: float) -> GraspTimeout:
     """The GraspTimeout of a query that Zenoh ended without any reply, before its timeout (a
     query that times out gets Zenoh's ``Timeout`` error reply instead): no queryable took it,
@@ -397,11 +410,8 @@ class _Attempts:
 
     def left(self) -> float:
         """Seconds left of the query's one timeout (GraspTimeout when none is)."""
-        left = self._deadline - time.monotonic()
-        if left <= 0:
-            tried = ", ".join(sorted(self._tried)) or "no instance"
-            raise GraspTimeout(f"plan query ({tried} tried)", self._timeout_s)
-        return left
+        tried = ", ".join(sorted(self._tried)) or "no instance"
+        return _left(self._deadline, f"plan query ({tried} tried)", self._timeout_s)
 
     def next(self) -> tuple[str, float]:
         """The replica to ask and the time left then (GraspTimeout when none is left):
@@ -426,7 +436,11 @@ class _Attempts:
         if not last:
             return
         if isinstance(exc, GraspTimeout) and exc.timeout_s != self._timeout_s:
-            raise GraspTimeout(exc.what, self._timeout_s, reason=exc.reason) from exc
+            # The query's whole timeout, over every replica it was asked of.
+            what = exc.what
+            if len(self._tried) > 1:
+                what = f"plan query ({', '.join(sorted(self._tried))} tried)"
+            raise GraspTimeout(what, self._timeout_s, reason=exc.reason) from exc
         raise exc
 
 
@@ -586,12 +600,15 @@ class GraspClient(_ClientCore):
             An error reply, or a reply that is not a JSON object.
         """
         t = self._timeout(timeout_s)
+        deadline = time.monotonic() + t
         sid = check_name(
             "service", service_id if service_id is not None else self.wait_for_service(t)
         )
         what = f"health query to {sid}"
+        # The wait for an instance took from the same timeout.
+        left = _left(deadline, what, t)
         with _GoneWatch(self, sid, picked=service_id is None) as gone:
-            return self._health(self._get(self.keys.health(sid), what, t, gone), what, t)
+            return self._health(self._get(self.keys.health(sid), what, left, gone), what, t)
 
     def _get(
         self,
@@ -607,14 +624,17 @@ class GraspClient(_ClientCore):
         ``gone``'s GraspTimeout) when ``gone`` finds the instance gone meanwhile."""
         cancel = zenoh.CancellationToken()
         gone.watch(cancel.cancel)
-        for reply in self._session.get(
-            key,
-            payload=payload,
-            attachment=attachment,
-            timeout=timeout_s,
-            cancellation_token=cancel,
-        ):
-            return reply
+        try:
+            for reply in self._session.get(
+                key,
+                payload=payload,
+                attachment=attachment,
+                timeout=timeout_s,
+                cancellation_token=cancel,
+            ):
+                return reply
+        except zenoh.ZError as exc:  # e.g. a ``session`` given to it, closed since
+            raise _session_error(what, exc) from exc
         raise gone.no_reply(what, timeout_s)
 
     def close(self) -> None:
@@ -697,13 +717,16 @@ class AsyncGraspClient(_ClientCore):
             loop.call_soon_threadsafe(settle, None)
 
         gone.watch(on_end)
-        self._session.get(
-            key,
-            zenoh.handlers.Callback(on_reply, on_end),
-            payload=payload,
-            attachment=attachment,
-            timeout=timeout_s,
-        )
+        try:
+            self._session.get(
+                key,
+                zenoh.handlers.Callback(on_reply, on_end),
+                payload=payload,
+                attachment=attachment,
+                timeout=timeout_s,
+            )
+        except zenoh.ZError as exc:  # e.g. a ``session`` given to it, closed since
+            raise _session_error(what, exc) from exc
         try:
             # The extra second only guards against a lost end-of-query notification.
             return await asyncio.wait_for(done, timeout_s + 1.0)
@@ -762,12 +785,14 @@ class AsyncGraspClient(_ClientCore):
     ) -> dict[str, Any]:
         """Like :meth:`GraspClient.health`, awaited."""
         t = self._timeout(timeout_s)
+        deadline = time.monotonic() + t
         sid = check_name(
             "service", service_id if service_id is not None else await self.wait_for_service(t)
         )
         what = f"health query to {sid}"
+        left = _left(deadline, what, t)  # the wait for an instance took from the same timeout
         with _GoneWatch(self, sid, picked=service_id is None) as gone:
-            reply = await self._get(self.keys.health(sid), what, t, gone)
+            reply = await self._get(self.keys.health(sid), what, left, gone)
             return self._health(reply, what, t)
 
     async def close(self) -> None:

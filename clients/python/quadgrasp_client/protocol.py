@@ -21,6 +21,8 @@ import re
 from dataclasses import dataclass, field
 from typing import Any, Literal, get_args
 
+import numpy as np
+
 from quadgrasp_client.errors import ProtocolError
 
 PROTOCOL_VERSION = 1
@@ -192,6 +194,14 @@ def _unknown_keys(obj: dict[str, Any], allowed: set[str], what: str) -> None:
         raise ProtocolError(f"{what} has unknown fields {extra}; allowed: {sorted(allowed)}"[:300])
 
 
+def _plain_int(value: object) -> object:
+    """An integer as a Python int (numpy's too: an index or count computed with numpy);
+    anything else, bools included, as it is (for the caller's check to refuse)."""
+    if isinstance(value, numbers.Integral) and not isinstance(value, bool | np.bool_):
+        return int(value)
+    return value
+
+
 @dataclass(frozen=True)
 class FrameInfo:
     """What a camera frame's attachment says about its payload.
@@ -219,7 +229,8 @@ class FrameInfo:
                 f"unknown encoding {self.encoding!r}; one of {ENCODINGS}", code="bad_image"
             )
         for name in ("frame_id", "stamp_ns"):
-            value = getattr(self, name)
+            value = _plain_int(getattr(self, name))
+            object.__setattr__(self, name, value)
             if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value <= MAX_INT:
                 raise ProtocolError(
                     f"{name} must be an integer in [0, 2**63), got {value!r}", code="bad_image"
@@ -389,6 +400,14 @@ class PartSelector:
         return PartSelector(kind, tuple(value))
 
 
+def _numpy_scalar(value: object) -> object:
+    """``json.dumps``'s fallback: a numpy number or bool as its Python value (an override
+    computed with numpy, e.g. an opening from the calibration), TypeError for the rest."""
+    if isinstance(value, np.generic) and isinstance(value.item(), int | float | bool):
+        return value.item()
+    raise TypeError(f"Object of type {type(value).__name__} is not JSON serializable")
+
+
 @dataclass(frozen=True)
 class PlanRequest:
     """A plan query's payload.
@@ -427,19 +446,21 @@ class PlanRequest:
 
     def __post_init__(self) -> None:
         check_name("camera", self.camera)
-        value = self.frame_id
+        value = _plain_int(self.frame_id)
         if value is not None and (
             not isinstance(value, int) or isinstance(value, bool) or value < 0
         ):
             raise ProtocolError("request.frame_id must be a non-negative integer or None")
+        object.__setattr__(self, "frame_id", value)
         object.__setattr__(self, "part", PartSelector.of(self.part))
-        k = self.top_k
+        k = _plain_int(self.top_k)
         if k is not None and (
             not isinstance(k, int) or isinstance(k, bool) or not 1 <= k <= MAX_TOP_K
         ):
             raise ProtocolError(
                 f"request.top_k must be an integer in [1, {MAX_TOP_K}], got {k!r}"[:200]
             )
+        object.__setattr__(self, "top_k", k)
         mm = [f for f in GRIPPER_MM_FIELDS if f in self.gripper]
         both = [f for f in mm if f.replace("_mm", "_px") in self.gripper]
         if both:
@@ -466,7 +487,9 @@ class PlanRequest:
         if self.image is not None:
             obj["image"] = json.loads(self.image.to_json())
         try:
-            return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+            return json.dumps(
+                obj, separators=(",", ":"), allow_nan=False, default=_numpy_scalar
+            ).encode()
         except ValueError as exc:
             raise ProtocolError(f"request overrides must be finite numbers: {exc}") from exc
         except TypeError as exc:  # e.g. a set, or an array, among the overrides

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 import socket
 import threading
 from collections.abc import Sequence
@@ -34,11 +35,12 @@ class SessionConfigError(QuadgraspError, ValueError):
 def checked_timeout(name: str, value: object) -> float:
     """``value`` as a float if it is a finite number of seconds > 0 and at most
     :data:`MAX_TIMEOUT_S`, else QuadgraspError naming ``name``."""
+    # Any real number but a bool (numpy's too: a timeout computed with numpy).
     if (
-        not isinstance(value, int | float)
+        not isinstance(value, numbers.Real)
         or isinstance(value, bool)
         or not math.isfinite(value)
-        or not 0 < value <= MAX_TIMEOUT_S
+        or not 0 < float(value) <= MAX_TIMEOUT_S
     ):
         raise QuadgraspError(
             f"{name} must be a finite number of seconds > 0 (at most {MAX_TIMEOUT_S:.0f}), "
