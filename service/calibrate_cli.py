@@ -18,14 +18,14 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-import cv2
-import numpy as np
 from quadgrasp_client.errors import ProtocolError
 from quadgrasp_client.protocol import check_name
 
+from planner_core.image import as_grey
 from service.board import BoardCalibration, CalibrationError, calibrate_board, parse_board
 from service.calibration import lens_model
 from service.errors import ConfigError
+from service.image_file import ImageFileError, read_image
 
 # Options taking a list of numbers that may start with a minus sign (``--origin -100,-50``,
 # ``--dist -0.2,0.05,0,0``), which argparse would otherwise read as an unknown option.
@@ -181,11 +181,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.error(f"argument --camera-matrix: FX and FY must be > 0, got {fx:g}, {fy:g}")
     elif args.dist is not None:
         parser.error("argument --dist: needs --camera-matrix")
-    read = cv2.imread(str(args.image), cv2.IMREAD_GRAYSCALE)
-    if read is None:
-        print(f"grasp-calibrate: cannot read an image from {args.image}", file=sys.stderr)
+    try:
+        image = as_grey(read_image(args.image))
+    except ImageFileError as exc:
+        print(f"grasp-calibrate: {exc}", file=sys.stderr)
         return 1
-    image = np.asarray(read, np.uint8)
     try:
         cal = calibrate_board(
             image,

@@ -9,14 +9,12 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import cast
 
 import cv2
-import numpy as np
-from numpy.typing import NDArray
 
 from planner_core import Gripper, PlannerConfig, PlannerError, plan_grasp
 from planner_core.overlay import draw_overlay
+from service.image_file import ImageFileError, read_image
 from service.sinks.base import PlanContext, PlanRecorder
 from service.summary import summarize
 
@@ -78,37 +76,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def read_image(path: Path) -> NDArray[np.uint8] | None:
-    """An image file as uint8 grey or BGR (alpha dropped, 16-bit scaled); None if the file is
-    not an image OpenCV can decode (empty, another format, corrupt).
-
-    16-bit images keep their levels (the top 8 bits, as a camera's 8-bit output would, and as
-    the service reads a 16-bit PNG): a min-max stretch would turn noise 2 levels deep into full
-    contrast, and min_contrast with it. Images of any other depth (float, 32-bit: no fixed
-    range) are stretched from their minimum to their maximum.
-
-    Raises
-    ------
-    OSError
-        The file cannot be read (missing, a directory, no permission).
-    """
-    # The bytes first, then decode: a missing file is then an OSError that says so, and
-    # OpenCV does not print its own warning about it.
-    data = path.read_bytes()
-    if not data:
-        return None
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        return None
-    if image.ndim == 3 and image.shape[2] == 4:
-        image = cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
-    if image.dtype == np.uint16:
-        image = np.right_shift(image, 8).astype(np.uint8)
-    elif image.dtype != np.uint8:
-        image = cv2.normalize(image, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
-    return cast(NDArray[np.uint8], image)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the process exit code: 0 when the image was planned (status ok,
     no_grasp or no_part), 2 on an unreadable file, a planner error or an unwritable output."""
@@ -116,15 +83,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         image = read_image(args.image)
-    except OSError as exc:
-        print(f"grasp-plan: cannot read {args.image}: {exc.strerror or exc}", file=sys.stderr)
-        return 2
-    if image is None:
-        print(
-            f"grasp-plan: cannot read an image from {args.image}: not an image file OpenCV "
-            "can decode",
-            file=sys.stderr,
-        )
+    except ImageFileError as exc:
+        print(f"grasp-plan: {exc}", file=sys.stderr)
         return 2
     try:
         gripper = Gripper(args.max_opening, args.finger_width, args.finger_thickness)

@@ -107,7 +107,20 @@ def test_cli_reports_a_file_that_is_not_an_image(
     text = tmp_path / "board.png"
     text.write_text("not an image")
     assert calibrate_main([str(text), "--board", "7x7", "--square-mm", "20"]) == 1
-    assert capsys.readouterr().err.strip() == f"grasp-calibrate: cannot read an image from {text}"
+    assert capsys.readouterr().err.strip() == (
+        f"grasp-calibrate: cannot read an image from {text}: not an image file OpenCV can decode"
+    )
+
+
+def test_cli_reports_a_missing_image_in_one_line(
+    tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """OpenCV printed its own warning first and the message said the file was no image (as
+    grasp-plan did); both read images the same way now."""
+    missing = tmp_path / "board.png"
+    assert calibrate_main([str(missing), "--board", "7x7", "--square-mm", "20"]) == 1
+    err = capfd.readouterr().err  # OpenCV's own warning went to the file descriptor
+    assert err == f"grasp-calibrate: cannot read {missing}: No such file or directory\n"
 
 
 @pytest.mark.parametrize("out", ["missing/cam0.toml", "."])

@@ -110,21 +110,19 @@ def test_an_output_that_cannot_be_written_is_exit_2_with_a_message(
 def test_a_16_bit_image_keeps_its_levels(tmp_path: Path) -> None:
     """A 16-bit PNG was min-max stretched: noise 2 levels deep became full contrast (a
     PartClippedError for the whole frame), and a faint part a strong one."""
-    from service.plan_cli import read_image
+    from service.image_file import read_image
 
     rng = np.random.default_rng(7)
     noise = (1000 + rng.integers(0, 3, (120, 160))).astype(np.uint16)
     path = tmp_path / "noise16.png"
     cv2.imwrite(str(path), noise)
     image = read_image(path)
-    assert image is not None
     assert image.dtype == np.uint8
     assert int(image.max()) - int(image.min()) <= 1  # 1000..1002 >> 8 is 3 everywhere
     scene = np.asarray(demo_scene("u_shape").image)
     wide = tmp_path / "u16.png"
     cv2.imwrite(str(wide), scene.astype(np.uint16) * 257)
     back = read_image(wide)
-    assert back is not None
     np.testing.assert_array_equal(back, scene)  # x257 >> 8 is the 8-bit image again
 
 
