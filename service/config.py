@@ -106,13 +106,10 @@ class ZenohSettings:
         if self.mode == "client" and self.listen == DEFAULT_LISTEN:
             object.__setattr__(self, "listen", ())
         for name in ("listen", "connect"):
-            value = getattr(self, name)
-            if not all(isinstance(e, str) and "/" in e for e in value):
-                raise ConfigError(
-                    f"zenoh.{name}", f"endpoints look like tcp/HOST:PORT, got {list(value)!r}"
-                )
-            try:  # as Zenoh parses them: --check-config passed "tcp/", which cannot start
-                check_endpoints(f"zenoh.{name}", value)
+            # As Zenoh parses them (strings, PROTOCOL/ADDRESS): --check-config passed "tcp/",
+            # with which the service then could not start.
+            try:
+                check_endpoints(name, getattr(self, name))
             except SessionConfigError as exc:
                 raise ConfigError(f"zenoh.{name}", str(exc).split(": ", 1)[-1]) from exc
         if self.mode == "client" and not self.connect:
