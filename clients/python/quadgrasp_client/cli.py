@@ -50,12 +50,17 @@ from quadgrasp_client.session import (
 _IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg"}
 
 
+def _number(text: str) -> float:
+    """An option's text as a float; NaN when it is none (refused by the caller's check)."""
+    try:
+        return float(text)
+    except ValueError:
+        return math.nan
+
+
 def _timeout(text: str) -> float:
     """``--timeout``: seconds, a finite number > 0 (as the client takes them)."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
+    value = _number(text)
     try:
         return checked_timeout("--timeout", value)
     except QuadgraspError:
@@ -66,10 +71,7 @@ def _timeout(text: str) -> float:
 
 def _fps(text: str) -> float:
     """``--fps``: frames a second, a finite number >= 0 (0: as fast as they can be sent)."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
+    value = _number(text)
     # (A rate so low that its period is beyond any wait is refused too: sleep would overflow.)
     if not (math.isfinite(value) and (value == 0 or value >= 1.0 / MAX_TIMEOUT_S)):
         raise argparse.ArgumentTypeError(
