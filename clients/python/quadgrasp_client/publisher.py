@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
@@ -21,6 +22,9 @@ from quadgrasp_client.session import (
     TlsClientSettings,
     open_session,
 )
+
+# How long closing waits at most for the frames put so far to leave (see CameraPublisher._flush).
+_FLUSH_TIMEOUT_S = 1.0
 
 
 class CameraPublisher:
@@ -138,7 +142,16 @@ class CameraPublisher:
             self._publisher.undeclare()
         finally:
             if self._own_session:
+                self._flush()
                 self._session.close()
+
+    def _flush(self) -> None:
+        """Wait until the frames put so far have left this session: a query sent after them
+        on the same link is answered only once the far end has taken them (a link keeps its
+        order), so closing cannot drop the last frame still queued to go."""
+        with contextlib.suppress(zenoh.ZError):
+            for _ in self._session.get(f"{self.key}/__flush__", timeout=_FLUSH_TIMEOUT_S):
+                pass
 
     def __enter__(self) -> Self:
         return self
