@@ -55,8 +55,11 @@ from planner_core.trace import (
 
 FloatArray = NDArray[np.float64]
 
-# Levels scored together when early stopping is on (see _plan_part).
-_LEVELS_PER_BATCH = 2
+# Candidates worth scoring that a batch of levels holds at least (see _Candidates.batch_end).
+_MIN_BATCH = 30
+# Slack on _score's cost bound: it and the cost take the axis offset from different points of
+# the same line, which may differ in the last bits.
+_BOUND_SLACK = 1e-9
 # Opposite points closer than this along the ray mean a sliver thinner than a pixel.
 _MIN_THICKNESS_PX = 1.0
 # 16 unit directions over a half turn, for the part's extent (see _reach_px).
@@ -129,6 +132,61 @@ class _Scored:
         )
 
 
+@dataclass(frozen=True)
+class _Candidates:
+    """What a part's first contacts (all levels, in level-plan order) give before any search:
+    each one's curvature-window half side and orientation spread there, and whether it is
+    worth scoring (``work``)."""
+
+    starts: IntArray  # the level plan's
+    half: IntArray
+    spread1: FloatArray
+    work: NDArray[np.bool_]
+    # work_before[i]: candidates worth scoring among the first i.
+    work_before: IntArray
+
+    @staticmethod
+    def of(ctx: _PartContext, config: PlannerConfig, *, every: bool) -> _Candidates:
+        """Worth scoring: a clear inward side, and unless ``every`` (an observer, told why each
+        candidate failed, needs them all) a cost bound within ``accept_cost``. The bound is
+        what the first contact alone gives: its half of the curvature term and the axis's
+        offset from the centre (taken from the first contact, on the same line as p1: the
+        slack covers the last bits). The opposite contact only adds to the cost, so a
+        candidate left out would be rejected for its cost (or earlier), and the grasps found
+        are the same."""
+        starts, idx = ctx.plan.starts, ctx.plan.order
+        halves = [
+            max(round(ctx.root.side / (1 << lv)), config.curvature_window_px) // 2
+            for lv in range(1, config.max_level + 1)
+        ]
+        half = np.repeat(np.array(halves, np.int64), starts[2:] - starts[1:-1])
+        xy = ctx.xy[:, idx]
+        spread1 = spread_of(ctx.tables.box_moments(xy[0], xy[1], half=half))
+        work = ctx.clear[idx]
+        if not every:
+            x, y, ux, uy = ctx.rays[:, idx]
+            com = axis_offset(x, y, ux, uy, ctx.centroid) / ctx.radius_px
+            floor = config.a_curvature * (0.5 * spread1) + config.c_com_distance * com
+            work &= floor <= config.accept_cost + _BOUND_SLACK
+        work_before = np.zeros(idx.size + 1, np.int64)
+        np.cumsum(work, out=work_before[1:])
+        return _Candidates(starts, half, spread1, work, work_before)
+
+    def batch_end(self, first: int, config: PlannerConfig) -> int:
+        """The last level scored together with level ``first``: with early stopping, levels
+        are added until the batch holds ``_MIN_BATCH`` candidates worth scoring (a call costs
+        as much as some fifty candidates do, and early stopping still returns exactly the
+        first level's best grasp); without it, every level at once."""
+        if not config.early_stop:
+            return config.max_level
+        starts = self.starts
+        base = self.work_before[starts[first]]
+        last = first
+        while last < config.max_level and self.work_before[starts[last + 1]] - base < _MIN_BATCH:
+            last += 1
+        return last
+
+
 # Boundary codes (1..254) are where an opposite normal can be read.
 _IS_BOUNDARY = np.ones(256, bool)
 _IS_BOUNDARY[BACKGROUND] = _IS_BOUNDARY[INTERIOR] = False
@@ -140,19 +198,23 @@ _CODE_SIN = np.nan_to_num(np.sin(code_to_theta(np.arange(256, dtype=np.uint8))))
 def _score(
     ctx: _PartContext,
     idx: IntArray,
+    c: IntArray,
     half: IntArray,
+    spread1: FloatArray,
     obstacles: ObstacleMap,
     gripper: Gripper,
     config: PlannerConfig,
 ) -> _Scored:
     """Opposite points, features, cost, opening and collision checks for a batch of candidates.
 
-    ``idx`` are boundary-pixel indices (the first contacts, in order); ``half`` is each one's
-    curvature-window half side (px), which depends on its level.
+    ``idx`` are boundary-pixel indices (the first contacts, in order); ``c`` the positions in
+    it of those to score (increasing; the others count as without an opposite point, see
+    :class:`_Candidates`); ``half`` is each candidate's curvature-window half side (px), which
+    depends on its level, and ``spread1`` the orientation spread in that window at its first
+    contact.
     """
-    # Work on the candidates with a clear inward side ("c"), then on those with an opposite
-    # point ("f"), in compact (2, m) arrays of x and y rows.
-    c = ctx.clear[idx].nonzero()[0]
+    # Work on the candidates ``c``, then on those with an opposite point ("f"), in compact
+    # (2, m) arrays of x and y rows.
     bc = idx[c]
     rays = ctx.rays[:, bc]
     o, u = rays[:2], rays[2:]
@@ -170,16 +232,13 @@ def _score(
     # Contacts sit on the part's pixel edge, behind the first contact and beyond the opposite.
     p1 = o - t1 * u
     p2 = o + t2 * u
-    # Box moments at both contacts: the level's curvature window, then the normal's 7x7 box.
-    centres = np.concatenate([ctx.xy[:, bc[g]], q, ctx.xy[:, bc[g]], q], axis=1)
+    # Box moments: the opposite contact's curvature window, then the normal's 7x7 box at both.
+    centres = np.concatenate([q, ctx.xy[:, bc[g]], q], axis=1)
     box = ctx.tables.box_moments(
-        centres[0],
-        centres[1],
-        half=np.concatenate([half[f], half[f], np.full(2 * k, NORMAL_HALF_PX)]),
+        centres[0], centres[1], half=np.concatenate([half[f], np.full(2 * k, NORMAL_HALF_PX)])
     )
-    spread = spread_of(box[: 2 * k])
-    curvature = 0.5 * (spread[:k] + spread[k:])
-    normal = mean_orientation(box[2 * k :])
+    curvature = 0.5 * (spread1[f] + spread_of(box[:k]))
+    normal = mean_orientation(box[k:])
     parallelism = axial_difference(normal[:k], normal[k:])
     com = axis_offset(p1[0], p1[1], u[0], u[1], ctx.centroid) / ctx.radius_px
     total = cost(curvature, parallelism, com, config)
@@ -331,23 +390,20 @@ def _plan_part(
     levels: list[LevelStats] = []
     level = 0
     starts = ctx.plan.starts
-    # Levels are scored in batches (two at a time with early stopping, all at once without):
-    # a level costs mostly fixed per-call overhead, so scoring the next level alongside is
-    # nearly free, and early stopping still returns exactly the first level's best grasp.
-    batch = _LEVELS_PER_BATCH if config.early_stop else config.max_level
+    cand = _Candidates.of(ctx, config, every=trace is not None)
     stop = False
-    for first in range(1, config.max_level + 1, batch):
-        last = min(first + batch - 1, config.max_level)
+    first = 1
+    while not stop and first <= config.max_level:
+        last = cand.batch_end(first, config)
         t0 = time.perf_counter()
         counts = starts[first + 1 : last + 2] - starts[first : last + 1]
-        sizes = [
-            max(round(ctx.root.side / (1 << lv)), config.curvature_window_px) // 2
-            for lv in range(first, last + 1)
-        ]
+        a, b = int(starts[first]), int(starts[last + 1])
         scored = _score(
             ctx,
-            ctx.plan.order[starts[first] : starts[last + 1]],
-            np.repeat(np.array(sizes, np.int64), counts),
+            ctx.plan.order[a:b],
+            cand.work[a:b].nonzero()[0],
+            cand.half[a:b],
+            cand.spread1[a:b],
             obstacles,
             gripper,
             config,
@@ -387,8 +443,7 @@ def _plan_part(
             stop = (config.early_stop and found) or n_windows == 0
             if stop:
                 break
-        if stop:
-            break
+        first = last + 1
     if top_k == 1:
         ranked = () if best is None else (best,)
     else:
@@ -419,7 +474,7 @@ def _emit_level(trace: TraceObserver, ctx: _PartContext, s: _Scored, stats: Leve
     """Send one level's window and candidate events; they hold the planner's compact arrays and
     build their image-coordinate arrays only when an observer reads them."""
     idx = ctx.region.index
-    cells = distinct_cells(ctx.plan.cells[:, stats.level - 1], stats.level)
+    cells = distinct_cells(ctx.plan.cells(stats.level), stats.level)
     windows = KeptWindows(stats.level, cells, ctx.root, ctx.encoded.shape, ctx.origin)
     size_px = ctx.root.side / (1 << stats.level)
     emit(

@@ -113,35 +113,72 @@ class LevelPlan:
         midline left to right, then vertical midline top to bottom).
     starts : numpy.ndarray
         (max_level + 2,) int64: level ``L``'s contacts are ``order[starts[L]:starts[L + 1]]``.
-    cells : numpy.ndarray
-        (N, max_level) int64: the row-major cell index ``iy * 2^L + ix`` of every boundary
-        pixel at level ``L`` (column ``L - 1``).
+    fine_x, fine_y : numpy.ndarray
+        (N,) int64 the column and row of every boundary pixel's cell in the grid of level
+        ``max_level`` (see :meth:`cells`).
+    max_level : int
+        The deepest level planned.
     """
 
     order: IntArray
     starts: IntArray
-    cells: IntArray
+    fine_x: IntArray
+    fine_y: IntArray
+    max_level: int
+
+    def cells(self, level: int) -> IntArray:
+        """(N,) int64 the row-major cell index ``iy * 2^level + ix`` of every boundary pixel
+        at ``level`` (1..max_level)."""
+        shift = self.max_level - level
+        cells: IntArray = (self.fine_y >> shift << level) + (self.fine_x >> shift)
+        return cells
 
     def window_counts(self, first: int, last: int) -> list[int]:
         """Number of kept windows (cells holding boundary) of levels ``first..last``."""
         return [
-            int(distinct_cells(self.cells[:, level - 1], level).size)
-            for level in range(first, last + 1)
+            int(distinct_cells(self.cells(level), level).size) for level in range(first, last + 1)
         ]
 
 
 @functools.lru_cache(maxsize=16)
-def _grid_cells(max_level: int) -> tuple[IntArray, FloatArray, IntArray]:
-    """All grid cells of levels 1..max_level along one axis, concatenated (level ``L`` at
-    offset ``2^L - 2``): each one's index within its level, its level's cell count ``2^L``,
-    and the offset of each level."""
+def _grid_cells(max_level: int) -> tuple[FloatArray, FloatArray]:
+    """All grid cells of levels 1..max_level along one axis, concatenated: each one's index
+    within its level, and its level's cell count ``2^L``."""
     level = np.repeat(np.arange(1, max_level + 1), 1 << np.arange(1, max_level + 1))
     count = (1 << level).astype(np.float64)
-    index = np.arange(level.size) - ((1 << level) - 2)
-    offsets = (1 << np.arange(1, max_level + 1)) - 2
-    for a in (index, count, offsets):
+    index = (np.arange(level.size) - ((1 << level) - 2)).astype(np.float64)
+    for a in (index, count):
         a.setflags(write=False)
-    return index, count, offsets
+    return index, count
+
+
+@functools.lru_cache(maxsize=16)
+def _lowest_bit(max_level: int) -> IntArray:
+    """Per bit set 0 .. 2^max_level - 1: the index of its lowest set bit (max_level for 0)."""
+    bits = np.arange(1 << max_level)
+    low = np.full(bits.size, max_level, np.int64)
+    for level in reversed(range(max_level)):
+        low[(bits >> level) & 1 == 1] = level
+    low.setflags(write=False)
+    return low
+
+
+def _midline_bits(origin: float, side: float, size: int, max_level: int) -> IntArray:
+    """(size,) int64: for every coordinate 0..size-1 along one axis, the levels whose grid
+    cell it is the midline of, as bits (bit ``L - 1``).
+
+    A cell's bounds are as quadtree._bounds has them, ``ceil(origin + i*step - 0.5)`` to the
+    next, clipped to the crop; its midline is their middle pixel. Cells the crop clips away
+    entirely have none. (The cells of one level are disjoint, so their midlines are distinct,
+    and a sum of the levels' bits is their union.)
+    """
+    index, count = _grid_cells(max_level)
+    step = side / count
+    lo = np.minimum(np.maximum(np.ceil(origin + index * step - 0.5), 0), size)
+    hi = np.minimum(np.maximum(np.ceil(origin + (index + 1) * step - 0.5), 0), size)
+    real = lo < hi
+    mid = ((lo + hi - 1) // 2)[real].astype(np.int64)
+    return np.bincount(mid, weights=(count / 2)[real], minlength=size).astype(np.int64)
 
 
 def level_plan(
@@ -166,43 +203,30 @@ def level_plan(
     LevelPlan
     """
     h, w = shape
-    index, count, offsets = _grid_cells(max_level)
-    n = 2 << np.arange(max_level)
-    # Both axes at once: row 0 is x (columns), row 1 is y (rows).
-    origin = np.array([[root.x], [root.y]])
-    pixels = np.array([xs, ys])
-    # Every grid cell's bounds, as quadtree._bounds has them, and its midline pixel.
-    step = root.side / count
-    lo = np.ceil(origin + index * step - 0.5)
-    hi = np.ceil(origin + (index + 1) * step - 0.5)
-    size = np.array([[w], [h]])
-    mid = (np.minimum(np.maximum(lo, 0), size) + np.minimum(np.maximum(hi, 0), size) - 1) // 2
-    # The cell holding each pixel at each level: x0(ix) <= x < x1(ix) with x0(ix) =
-    # ceil(root.x + ix*step - 0.5), i.e. ix = floor((x + 0.5 - root.x) / step); exact, as
-    # every term is a dyadic fraction and the quotient is correctly rounded. Rows: pixels,
-    # columns: levels.
-    cell = np.floor((pixels[:, :, None] + (0.5 - origin[:, :, None])) / (root.side / n))
-    cell = cell.astype(np.int64)
-    # Flat lookups (numpy's multi-array fancy indexing is several times slower).
-    on = (
-        np.take(mid.ravel(), cell + (offsets + np.array([[[0]], [[index.size]]])))
-        == (pixels[:, :, None])
-    )
-    on_h = on[1]
-    on_any = on[0] | on_h
-    first = on_any.argmax(axis=1)
-    npx = xs.size
-    at = np.arange(npx) * max_level + first
-    pixel = on_any.ravel()[at].nonzero()[0]
+    # Whether a pixel is on a midline of its cell depends on its column alone (vertical
+    # midlines) or its row alone (horizontal ones): tabulated per column and per row.
+    on_h = _midline_bits(root.y, root.side, h, max_level)[ys]
+    on_v = _midline_bits(root.x, root.side, w, max_level)[xs]
+    # A pixel is a first contact at the first level where it is on a midline.
+    first = _lowest_bit(max_level)[on_h | on_v]
+    pixel = (first < max_level).nonzero()[0]
     lv = first[pixel]
-    at = at[pixel]
-    cells = cell[1] * n + cell[0]
+    # The cell holding each pixel at each level: x0(ix) <= x < x1(ix) with x0(ix) =
+    # ceil(root.x + ix*step - 0.5), i.e. ix = floor((x + 0.5 - root.x) / step). Taken at the
+    # deepest level and shifted: the quotients of the levels differ by powers of 2 exactly
+    # (every term is a dyadic fraction), and floor(q / 2^k) = floor(q) >> k.
+    finest = root.side / (1 << max_level)
+    fx = np.floor((xs + (0.5 - root.x)) / finest).astype(np.int64)
+    fy = np.floor((ys + (0.5 - root.y)) / finest).astype(np.int64)
+    # lv is the level less 1 (bit lv of the midline bits).
+    shift = max_level - 1 - lv
+    cell = (fy[pixel] >> shift << (lv + 1)) + (fx[pixel] >> shift)
     # Sort key: level, cell (row-major), horizontal midline (centre pixel included) before
     # vertical, then x along a horizontal midline or y along a vertical one.
-    vertical = ~on_h.ravel()[at]
+    vertical = (on_h[pixel] >> lv) & 1 == 0
     coord = np.where(vertical, ys[pixel], xs[pixel])
-    key = ((lv << 21 | cells.ravel()[at]) << 1 | vertical) << 16 | coord
+    key = ((lv << 21 | cell) << 1 | vertical) << 16 | coord
     order = pixel[np.argsort(key, kind="stable")]
     starts = np.zeros(max_level + 2, np.int64)
     np.cumsum(np.bincount(lv, minlength=max_level), out=starts[2:])
-    return LevelPlan(order, starts, cells)
+    return LevelPlan(order, starts, fx, fy, max_level)

@@ -8,13 +8,15 @@ import cv2
 import numpy as np
 import pytest
 
-from planner_core import PlannerConfig
+from planner_core import PlannerConfig, Reason, TraceRecorder, plan_grasp
+from planner_core import planner as planner_mod
 from planner_core import segmentation as seg
 from planner_core.encoding import encode_part
 from planner_core.opposite import InsideMap, opposite_contacts, sample_nearest
 from planner_core.quadtree import Root, Windows, expand, summed_area
+from planner_core.result import strip_timing
 from planner_core.sampling import level_plan, midline_samples
-from planner_core.scenes import SHAPE_NAMES, make_part, render_scene
+from planner_core.scenes import SHAPE_NAMES, demo_scene, make_part, render_scene
 
 
 def _blobs(seed: int, shape: tuple[int, int] = (150, 170)) -> np.ndarray:
@@ -98,9 +100,81 @@ def test_level_plan_is_expand_and_midline_sampling(seed: int) -> None:
         np.testing.assert_array_equal(boundary.xs[got], samples.x)
         np.testing.assert_array_equal(boundary.ys[got], samples.y)
         assert plan.window_counts(level, level) == [len(windows)]
-        again = Windows.of_cells(level, plan.cells[:, level - 1], root=root, shape=shape)
+        again = Windows.of_cells(level, plan.cells(level), root=root, shape=shape)
         for name in ("ix", "iy", "x0", "y0", "x1", "y1"):
             np.testing.assert_array_equal(getattr(again, name), getattr(windows, name))
+
+
+def test_level_plan_of_a_long_thin_part_whose_root_overhangs_the_crop() -> None:
+    # The root window is square: across a long thin part it reaches past the crop, whose cells
+    # there are clipped away (they have no midline).
+    shape = (24, 150)
+    mask = np.zeros(shape, np.uint8)
+    cv2.ellipse(mask, (75, 12), (70, 7), 3.0, 0, 360, 1, -1)
+    boundary = encode_part(mask)
+    ys, xs = np.nonzero(boundary.encoded)
+    root = Root.around((int(xs.min()), int(ys.min()), int(np.ptp(xs)) + 1, int(np.ptp(ys)) + 1))
+    assert root.y < 0
+    assert root.y + root.side > shape[0]
+    table = summed_area(((boundary.encoded != 0) & (boundary.encoded != 255)).astype(np.float32))
+    plan = level_plan(boundary.xs, boundary.ys, root=root, shape=shape, max_level=7)
+    seen = np.zeros(shape, bool)
+    windows: Windows | None = None
+    for level in range(1, 8):
+        windows = expand(windows, root=root, count_table=table, shape=shape)
+        samples = midline_samples(boundary.encoded, windows, seen)
+        got = plan.order[plan.starts[level] : plan.starts[level + 1]]
+        np.testing.assert_array_equal(boundary.xs[got], samples.x)
+        np.testing.assert_array_equal(boundary.ys[got], samples.y)
+        assert plan.window_counts(level, level) == [len(windows)]
+
+
+_PRUNING_CONFIGS = {
+    "default": PlannerConfig(),
+    "no_early_stop": PlannerConfig(early_stop=False),
+    "top_3": PlannerConfig(top_k=3),
+    "strict": PlannerConfig(accept_cost=0.35, max_level=6),
+    "com_heavy": PlannerConfig(a_curvature=0.5, c_com_distance=3.0),
+}
+
+
+@pytest.mark.parametrize("config_name", sorted(_PRUNING_CONFIGS))
+@pytest.mark.parametrize("name", SHAPE_NAMES)
+def test_planning_without_an_observer_skips_only_candidates_it_would_reject(
+    name: str, config_name: str
+) -> None:
+    # Without an observer the planner leaves out the candidates whose first contact alone
+    # puts their cost over accept_cost, and batches levels by what is left. Scoring every
+    # candidate (as it does for an observer) must reject each of those, and find the same.
+    config = _PRUNING_CONFIGS[config_name]
+    img = demo_scene(name, angle_rad=1.1, seed=3).image
+    rec = TraceRecorder()
+    full = plan_grasp(img, config=config, trace=rec)
+    fast = plan_grasp(img, config=config)
+    assert strip_timing(fast.to_dict()) == strip_timing(full.to_dict())
+    for region in seg.segment(img, config).parts:
+        ctx = planner_mod._context(region, config)
+        cand = planner_mod._Candidates.of(ctx, config, every=False)
+        starts = ctx.plan.starts
+        for batch in rec.candidates:
+            if batch.part_index != region.index:
+                continue
+            skipped = ~cand.work[starts[batch.level] : starts[batch.level + 1]]
+            assert skipped.size == len(batch)
+            assert not (batch.reason[skipped] == Reason.ACCEPTED).any()
+
+
+def test_the_cost_bound_leaves_out_most_of_a_concave_parts_coarse_candidates() -> None:
+    # So that the test above is not vacuous: on the L shape most of the first two levels'
+    # candidates cannot be accepted, whatever their opposite contact.
+    config = PlannerConfig()
+    (region,) = seg.segment(demo_scene("l_shape", angle_rad=1.1, seed=3).image, config).parts
+    ctx = planner_mod._context(region, config)
+    cand = planner_mod._Candidates.of(ctx, config, every=False)
+    coarse = cand.work[: ctx.plan.starts[3]]
+    assert coarse.size > 20
+    assert coarse.mean() < 0.5
+    assert planner_mod._Candidates.of(ctx, config, every=True).work.mean() > 0.9
 
 
 def _full_foreground(grey: np.ndarray, config: PlannerConfig) -> np.ndarray | None:
