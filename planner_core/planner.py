@@ -134,13 +134,14 @@ class _Scored:
 
 @dataclass(frozen=True)
 class _Candidates:
-    """What a part's first contacts (all levels, in level-plan order) give before any search:
-    each one's curvature-window half side and orientation spread there, and whether it is
-    worth scoring (``work``)."""
+    """A part's first contacts (all levels, in level-plan order) as the scoring takes them:
+    each one's curvature-window half side, and whether it is worth scoring (``work``).
+    Without an observer, also each one's orientation spread in that window (``spread1``: its
+    cost bound needs it); with one, each batch takes its own (see :meth:`spread`)."""
 
     starts: IntArray  # the level plan's
     half: IntArray
-    spread1: FloatArray
+    spread1: FloatArray | None
     work: NDArray[np.bool_]
     # work_before[i]: candidates worth scoring among the first i.
     work_before: IntArray
@@ -160,10 +161,11 @@ class _Candidates:
             for lv in range(1, config.max_level + 1)
         ]
         half = np.repeat(np.array(halves, np.int64), starts[2:] - starts[1:-1])
-        xy = ctx.xy[:, idx]
-        spread1 = spread_of(ctx.tables.box_moments(xy[0], xy[1], half=half))
         work = ctx.clear[idx]
+        spread1 = None
         if not every:
+            xy = ctx.xy[:, idx]
+            spread1 = spread_of(ctx.tables.box_moments(xy[0], xy[1], half=half))
             x, y, ux, uy = ctx.rays[:, idx]
             com = axis_offset(x, y, ux, uy, ctx.centroid) / ctx.radius_px
             floor = config.a_curvature * (0.5 * spread1) + config.c_com_distance * com
@@ -172,13 +174,26 @@ class _Candidates:
         np.cumsum(work, out=work_before[1:])
         return _Candidates(starts, half, spread1, work, work_before)
 
+    def spread(self, ctx: _PartContext, a: int, b: int) -> FloatArray:
+        """The orientation spread in the curvature windows of candidates ``a:b``."""
+        if self.spread1 is not None:
+            return self.spread1[a:b]
+        idx = ctx.plan.order[a:b]
+        return spread_of(
+            ctx.tables.box_moments(ctx.xy[0, idx], ctx.xy[1, idx], half=self.half[a:b])
+        )
+
     def batch_end(self, first: int, config: PlannerConfig) -> int:
-        """The last level scored together with level ``first``: with early stopping, levels
-        are added until the batch holds ``_MIN_BATCH`` candidates worth scoring (a call costs
-        as much as some fifty candidates do, and early stopping still returns exactly the
-        first level's best grasp); without it, every level at once."""
+        """The last level scored together with level ``first``. With early stopping: two
+        levels at a time when every candidate is searched (for an observer), else levels are
+        added until the batch holds ``_MIN_BATCH`` candidates worth scoring (a call costs as
+        much as some fifty candidates do, and on concave parts the first levels may have
+        none). Early stopping still returns exactly the first level's best grasp. Without
+        early stopping, every level at once."""
         if not config.early_stop:
             return config.max_level
+        if self.spread1 is None:
+            return min(first + 1, config.max_level)
         starts = self.starts
         base = self.work_before[starts[first]]
         last = first
@@ -403,7 +418,7 @@ def _plan_part(
             ctx.plan.order[a:b],
             cand.work[a:b].nonzero()[0],
             cand.half[a:b],
-            cand.spread1[a:b],
+            cand.spread(ctx, a, b),
             obstacles,
             gripper,
             config,

@@ -128,9 +128,10 @@ class LevelStats:
         cost, and collision free.
     time_ms : float
         The level's share, milliseconds, of the wall time of the scoring batch it was scored
-        in (levels are scored two at a time with early stopping, all at once without; the
-        batch's time is shared out by candidate count, and the first batch's includes the
-        part's encoding and tables).
+        in (with early stopping, levels are scored together until a batch holds some thirty
+        candidates that can be accepted; without it, all at once; the batch's time is shared
+        out by candidate count, and the first batch's includes the part's encoding and
+        tables).
     """
 
     level: int
