@@ -18,6 +18,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from quadgrasp_client.console import quiet_when_stdout_closes
 from quadgrasp_client.errors import ProtocolError
 from quadgrasp_client.protocol import check_name
 
@@ -162,6 +163,7 @@ def snippet(cal: BoardCalibration, camera: str) -> str:
     )
 
 
+@quiet_when_stdout_closes
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``grasp-calibrate``; exit code 0 on success, 1 on failure, 2 on usage."""
     parser = build_parser()

@@ -12,6 +12,7 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 
+from quadgrasp_client.console import quiet_when_stdout_closes
 from quadgrasp_client.errors import QuadgraspError
 
 from service.config import ServiceConfig
@@ -93,6 +94,7 @@ def load_config(args: argparse.Namespace) -> ServiceConfig:
     )
 
 
+@quiet_when_stdout_closes
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point: 0 after a clean shutdown, 2 on a configuration error, 1 when the service
     cannot start (its Zenoh session does not open, a recording file cannot be made)."""

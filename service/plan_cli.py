@@ -11,8 +11,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import cv2
+from quadgrasp_client.console import quiet_when_stdout_closes
 
-from planner_core import Gripper, PlannerConfig, PlannerError, plan_grasp
+from planner_core import Gripper, PartClippedError, PlannerConfig, PlannerError, plan_grasp
 from planner_core.overlay import draw_overlay
 from service.image_file import ImageFileError, read_image
 from service.sinks.base import PlanContext, PlanRecorder
@@ -61,6 +62,13 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"thresholding (default {c.segmentation})",
     )
     p.add_argument(
+        "--on-clipped-part",
+        choices=["error", "skip"],
+        default=c.on_clipped_part,
+        help="a part touching the image edge: refuse the image (exit 2), or plan the other "
+        f"parts without it (default {c.on_clipped_part})",
+    )
+    p.add_argument(
         "--overlay",
         type=Path,
         metavar="OUT.png",
@@ -76,6 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@quiet_when_stdout_closes
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the process exit code: 0 when the image was planned (status ok,
     no_grasp or no_part), 2 on an unreadable file, a planner error or an unwritable output."""
@@ -88,7 +97,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         gripper = Gripper(args.max_opening, args.finger_width, args.finger_thickness)
-        config = PlannerConfig(max_level=args.max_level, segmentation=args.segmentation)
+        config = PlannerConfig(
+            max_level=args.max_level,
+            segmentation=args.segmentation,
+            on_clipped_part=args.on_clipped_part,
+        )
         trace = PlanRecorder(
             PlanContext(
                 camera=args.image.stem or "image",
@@ -99,6 +112,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
         )
         result = plan_grasp(image, gripper=gripper, config=config, trace=trace)
+    except PartClippedError as exc:
+        print(f"grasp-plan: {exc}; or --on-clipped-part skip", file=sys.stderr)
+        return 2
     except PlannerError as exc:
         print(f"grasp-plan: {exc}", file=sys.stderr)
         return 2

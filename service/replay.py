@@ -40,6 +40,7 @@ from mcap.stream_reader import StreamReader
 from numpy.typing import NDArray
 from quadgrasp_client import CameraPublisher, GraspClient, QuadgraspError
 from quadgrasp_client.cli import add_security_arguments, security_from_args
+from quadgrasp_client.console import quiet_when_stdout_closes
 from quadgrasp_client.protocol import FrameInfo, PartSelector
 from quadgrasp_client.session import DEFAULT_ENDPOINT, Credentials, TlsClientSettings
 
@@ -548,6 +549,7 @@ def republish(
     return 1 if failed else 0
 
 
+@quiet_when_stdout_closes
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; the exit code."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s %(message)s")

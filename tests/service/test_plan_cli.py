@@ -85,9 +85,28 @@ def test_bad_inputs_exit_2_with_a_message(tmp_path: Path) -> None:
     proc = _run(str(clipped))
     assert proc.returncode == 2
     assert "clipped by the image edge" in proc.stderr
+    assert "--on-clipped-part skip" in proc.stderr
     proc = _run(str(clipped), "--finger-width", "-3")
     assert proc.returncode == 2
     assert "finger_width_px" in proc.stderr
+
+
+def test_a_part_on_the_edge_can_be_skipped(tmp_path: Path) -> None:
+    scene = np.asarray(demo_scene("u_shape").image).copy()
+    scene[0:60, 0:80] = scene.max()  # a bright part in the corner, touching two edges
+    image = tmp_path / "edge.png"
+    assert cv2.imwrite(str(image), scene)
+    assert _run(str(image), "--json").returncode == 2
+    proc = _run(str(image), "--json", "--on-clipped-part", "skip")
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    assert result["status"] == "ok"
+    (part,) = result["parts"]  # the U alone
+    x, y, w, h = part["bbox"]
+    assert x > 0
+    assert y > 0
+    assert x + w < scene.shape[1]
+    assert y + h < scene.shape[0]
 
 
 @pytest.mark.parametrize(

@@ -12,7 +12,7 @@ reply); for a secured cell (docs/security.md) ``--connect tls/HOST:PORT --tls-ro
 CA.pem [--tls-cert CERT.pem --tls-key KEY.pem] [--user NAME --password-file FILE]``.
 Exit codes: 0 ok, 1 planned but no grasp, 2 bad usage or input (also a Zenoh session that
 cannot open: an endpoint that cannot be reached, or a refused login), 3 service error,
-4 timeout or no service.
+4 timeout or no service, 141 when the output's reader has gone (``| head``).
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from quadgrasp_client.client import GraspClient
+from quadgrasp_client.console import quiet_when_stdout_closes
 from quadgrasp_client.errors import (
     GraspTimeout,
     ProtocolError,
@@ -333,6 +334,7 @@ def _client(
     )
 
 
+@quiet_when_stdout_closes
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit code."""
     parser = build_parser()
@@ -373,6 +375,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (GraspTimeout, ServiceUnavailable) as exc:
         print(f"grasp-client: {exc}", file=sys.stderr)
         return 4
+    except BrokenPipeError:
+        raise  # standard output closed (see quiet_when_stdout_closes)
     except (QuadgraspError, OSError) as exc:
         print(f"grasp-client: {exc}", file=sys.stderr)
         return 2
