@@ -57,6 +57,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--mcap", help="record every plan to this MCAP file")
     p.add_argument(
+        "--record-keep-files",
+        type=int,
+        metavar="N",
+        help="keep, besides the file being written, each recording's newest N finished "
+        "rotated files, deleting older ones (default 0: keep every file)",
+    )
+    p.add_argument(
         "--check-config",
         nargs="?",
         const=True,
@@ -91,6 +98,7 @@ def load_config(args: argparse.Namespace) -> ServiceConfig:
         rrd=args.rrd,
         rerun_connect=args.rerun_connect,
         mcap=args.mcap,
+        record_keep_files=args.record_keep_files,
     )
 
 

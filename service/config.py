@@ -25,6 +25,7 @@ rrd = "out/session.rrd"            # record every plan to Rerun (default: off)
 rerun_connect = "rerun+http://127.0.0.1:9876/proxy"   # and/or stream to a live viewer
 mcap = "out/session.mcap"          # record to MCAP (default: off)
 record_queue_depth = 64            # plans waiting to be recorded before they are dropped
+record_keep_files = 0              # finished rotated files kept per recording (0: all)
 
 [cameras.cam0]                     # a calibrated camera: replies carry grasps in table mm
 frame = "table"
@@ -200,6 +201,9 @@ class ServiceConfig:
     rerun_connect: str | None = None
     mcap: str | None = None
     record_queue_depth: int = 64
+    # Finished rotated files kept per recording besides the one being written, the newest
+    # (0: every file): a bound on its disk use.
+    record_keep_files: int = 0
     # Per camera name: its image-to-table mapping. Cameras not listed answer in pixels only.
     cameras: Mapping[str, TableMapping] = field(default_factory=dict)
 
@@ -215,6 +219,7 @@ class ServiceConfig:
             ("processes", 0, 64),
             ("queue_depth", 1, 100_000),
             ("record_queue_depth", 1, 100_000),
+            ("record_keep_files", 0, 1_000_000),
             ("frames_per_camera", 1, 1000),
             ("max_frame_bytes", 1024, 2**40),
             ("max_frame_pixels", 64, 2**31),

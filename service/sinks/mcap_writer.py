@@ -65,7 +65,9 @@ by size (``max_bytes``, checked after each bundle on the bytes written so far, s
 exceed it by about one chunk plus one bundle) and/or by age (``max_duration_s``, monotonic
 seconds since the file was opened): the file is finished (summary, footer) at once and the next one,
 ``name-0001.mcap``, ``name-0002.mcap``, ..., is opened when the next bundle comes. Existing
-files of those names are overwritten.
+files of those names are overwritten. With ``keep_files`` N, opening a file deletes this
+writer's files but that one and the N finished before it, so the recording takes at most
+about N + 1 times ``max_bytes`` of disk.
 
 Thread safety: none, as the ``mcap`` writer has none; one thread (the recorder process's main
 thread, see :mod:`service.sinks.process`) calls :meth:`McapWriter.write` and
@@ -110,6 +112,7 @@ from planner_core import (
 from planner_core.collision import finger_corners
 from planner_core.overlay import REASON_COLOURS
 from service.sinks.base import PlanBundle
+from service.sinks.files import drop_oldest, rotated_path
 
 __all__ = ["JSON_SCHEMAS", "McapWriter", "rotated_path"]
 
@@ -648,13 +651,6 @@ def _choice_message(c: ChoiceEvent, base: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def rotated_path(path: Path, index: int) -> Path:
-    """The index-th file of a rotated recording: ``path`` itself, then ``name-0001.mcap``..."""
-    if index == 0:
-        return path
-    return path.with_name(f"{path.stem}-{index:04d}{path.suffix or '.mcap'}")
-
-
 @dataclass
 class _File:
     """One open MCAP file and the schemas and channels registered in it."""
@@ -703,6 +699,9 @@ class McapWriter:
         shape.
     clock : callable
         Seconds of a monotonic clock, for ``max_duration_s`` (default :func:`time.monotonic`).
+    keep_files : int
+        Besides the file being written, keep only the newest this many finished files of this
+        writer (0: every file, the default).
     """
 
     def __init__(
@@ -715,7 +714,10 @@ class McapWriter:
         compression: str = "zstd",
         include_encoded: bool = False,
         clock: Callable[[], float] = time.monotonic,
+        keep_files: int = 0,
     ) -> None:
+        if keep_files < 0:
+            raise ValueError(f"keep_files must be >= 0, got {keep_files}")
         if max_bytes is not None and max_bytes <= 0:
             raise ValueError(f"max_bytes must be positive, got {max_bytes}")
         if max_duration_s is not None and not max_duration_s > 0:
@@ -727,7 +729,8 @@ class McapWriter:
         self.compression = _compression(compression)
         self.include_encoded = include_encoded
         self._clock = clock
-        self.paths: list[Path] = []  # every file opened so far, in order
+        self.keep_files = keep_files
+        self.paths: list[Path] = []  # every file opened so far, in order (deleted ones too)
         self._file: _File | None = None
         self._next_ns = 0  # the next non-frame log time
         self._sequence: dict[str, int] = {}  # the last message sequence number of each topic
@@ -737,7 +740,7 @@ class McapWriter:
     # --- files ---
 
     def _open(self) -> None:
-        path = rotated_path(self.path, len(self.paths))
+        path = rotated_path(self.path, len(self.paths), default_suffix=".mcap")
         path.parent.mkdir(parents=True, exist_ok=True)
         stream = path.open("wb")
         try:
@@ -749,6 +752,7 @@ class McapWriter:
         stream.flush()
         self.paths.append(path)
         self._file = _File(path, stream, writer, self._clock())
+        drop_oldest(self.paths, keep=self.keep_files)
 
     def _finish(self) -> None:
         f, self._file = self._file, None

@@ -27,6 +27,7 @@ def writer_specs(config: ServiceConfig) -> list[WriterSpec]:
                 {
                     "path": None if config.rrd is None else config.rrd,
                     "connect_url": config.rerun_connect,
+                    "keep_files": config.record_keep_files,
                 },
             )
         )
@@ -37,6 +38,7 @@ def writer_specs(config: ServiceConfig) -> list[WriterSpec]:
                 {
                     "path": config.mcap,
                     "chunk_size": MCAP_CHUNK_BYTES,
+                    "keep_files": config.record_keep_files,
                 },
             )
         )

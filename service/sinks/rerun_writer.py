@@ -41,6 +41,7 @@ from planner_core import Reason
 from planner_core.collision import finger_corners
 from planner_core.overlay import REASON_COLOURS
 from service.sinks.base import PlanBundle
+from service.sinks.files import drop_oldest, rotated_path
 
 _log = logging.getLogger("service.sinks.rerun")
 APPLICATION_ID = "quadgrasp"
@@ -133,6 +134,10 @@ class RerunWriter:
         A viewer's gRPC URL (e.g. ``rerun+http://127.0.0.1:9876/proxy``) to stream to.
     max_bytes : int
         Rotate the file once about this much was logged to it (checked after each plan).
+    keep_files : int
+        Besides the file being written, keep only the newest this many finished files of this
+        writer (0: every file, the default): a new file deletes the oldest beyond that, so the
+        recording takes at most about ``(keep_files + 1) * max_bytes`` of disk.
     """
 
     def __init__(
@@ -141,12 +146,16 @@ class RerunWriter:
         *,
         connect_url: str | None = None,
         max_bytes: int = 512 * 1024 * 1024,
+        keep_files: int = 0,
     ) -> None:
         if path is None and connect_url is None:
             raise ValueError("RerunWriter needs a path or a connect_url")
+        if keep_files < 0:
+            raise ValueError(f"keep_files must be >= 0, got {keep_files}")
+        self.keep_files = keep_files
         self.path = None if path is None else Path(path)
         self.max_bytes = max_bytes
-        self.files: list[Path] = []
+        self.files: list[Path] = []  # every file opened so far, in order (deleted ones too)
         self._bytes_in_file = 0
         # Per camera, the level entities its last plan drew on: what a plan that draws fewer
         # must clear (the viewer shows an entity's latest value, an older plan's windows
@@ -167,6 +176,8 @@ class RerunWriter:
         self._rec.log("camera", _annotations(), static=True)
         self.files.append(path)
         self._bytes_in_file = 0
+        # (Rerun may still be finishing the previous file: on POSIX deleting it is safe.)
+        drop_oldest(self.files, keep=self.keep_files)
 
     def _rotate_if_large(self, bundle: PlanBundle) -> None:
         """Continue in the next file once the current one holds about ``max_bytes``.
@@ -183,7 +194,7 @@ class RerunWriter:
         )
         self._bytes_in_file += sum(40 * len(b) for b in bundle.candidates) + 4096
         if self._bytes_in_file > self.max_bytes:
-            nxt = self.path.with_name(f"{self.path.stem}-{len(self.files):04d}{self.path.suffix}")
+            nxt = rotated_path(self.path, len(self.files))
             _log.info("rotating rerun recording to %s", nxt)
             self._open(nxt)
 

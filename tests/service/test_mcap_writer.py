@@ -33,7 +33,8 @@ from planner_core import Gripper, Reason, plan_grasp
 from planner_core.collision import finger_corners
 from planner_core.scenes import demo_scene, make_part, render_scene
 from service.sinks.base import PlanBundle, PlanContext, PlanRecorder
-from service.sinks.mcap_writer import JSON_SCHEMAS, McapWriter, rotated_path
+from service.sinks.files import rotated_path
+from service.sinks.mcap_writer import JSON_SCHEMAS, McapWriter
 
 STAMP = 1_700_000_000_000_000_000
 ROOT = Path(__file__).resolve().parents[2]
@@ -618,7 +619,7 @@ def test_rotation_by_size(tmp_path: Path) -> None:
         tmp_path / "rot-0001.mcap",
         tmp_path / "rot-0002.mcap",
     ]
-    assert writer.paths == [rotated_path(path, i) for i in range(3)]
+    assert writer.paths == [rotated_path(path, i, default_suffix=".mcap") for i in range(3)]
     assert sorted(tmp_path.iterdir()) == sorted(writer.paths)  # no empty trailing file
     frames: list[int] = []
     for p in writer.paths:
@@ -628,6 +629,22 @@ def test_rotation_by_size(tmp_path: Path) -> None:
         assert len(topics["/quadgrasp/request"]) == 1
         frames.extend(r["frame_id"] for r in topics["/quadgrasp/request"])
     assert frames == [0, 1, 2]
+
+
+def test_rotation_keeps_the_newest_files(tmp_path: Path) -> None:
+    # A recording left on for months must not fill the disk: keep_files=2 keeps the file
+    # being written and the 2 finished before it.
+    bundles = [make_bundle(frame_id=i, size_hw=(240, 320)) for i in range(5)]
+    path = tmp_path / "kept.mcap"
+    writer = write(path, bundles, max_bytes=1, keep_files=2)
+    assert writer.paths == [rotated_path(path, i, default_suffix=".mcap") for i in range(5)]
+    assert sorted(tmp_path.iterdir()) == sorted(writer.paths[-3:])
+    frames = [
+        r["frame_id"] for p in writer.paths[-3:] for r in by_topic(read(p))["/quadgrasp/request"]
+    ]
+    assert frames == [2, 3, 4]  # each kept file whole (summary, footer)
+    with pytest.raises(ValueError, match="keep_files"):
+        McapWriter(tmp_path / "x.mcap", keep_files=-1)
 
 
 def test_rotation_by_duration(tmp_path: Path) -> None:

@@ -162,3 +162,21 @@ def test_a_restarted_service_keeps_the_previous_recording(tmp_path: Path) -> Non
     assert (tmp_path / "rec" / "cellar.mcap").read_bytes() == b"another recording"
     assert session_files(mcap) == [mcap]  # the new session, from the start
     assert mcap.read_bytes()[:8] == b"\x89MCAP0\r\n"
+
+
+def test_record_keep_files_reaches_both_writers(tmp_path: Path) -> None:
+    """``record_keep_files`` (TOML, --record-keep-files) is what each writer is made with."""
+    from service.cli import build_parser, load_config
+    from service.sinks.open import writer_specs
+
+    rrd, mcap = str(tmp_path / "a.rrd"), str(tmp_path / "a.mcap")
+    args = build_parser().parse_args(["--rrd", rrd, "--mcap", mcap, "--record-keep-files", "3"])
+    config = load_config(args)
+    assert config.record_keep_files == 3
+    specs = writer_specs(config)
+    assert [spec.kwargs["keep_files"] for spec in specs] == [3, 3]
+    # And the writers take it (they are made in the recorder process from these specs).
+    hub = ProcessSinkHub(specs, queue_depth=4)
+    hub.submit(_bundle("ellipse", 0))
+    hub.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.mcap", "a.rrd"]

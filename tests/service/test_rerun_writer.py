@@ -103,6 +103,22 @@ def test_files_rotate_by_size(tmp_path: Path) -> None:
         assert rrd_rows(f)["/camera"] == 1
 
 
+def test_rotation_keeps_the_newest_files(tmp_path: Path) -> None:
+    path = tmp_path / "kept.rrd"
+    writer = RerunWriter(path, max_bytes=200_000, keep_files=1)
+    for i in range(4):
+        writer.write(_bundle("square", i))
+    writer.close()
+    assert len(writer.files) >= 3
+    # The one being written last (it rotated after the last plan: nothing in it yet) and the
+    # one finished before it, with that plan.
+    assert sorted(tmp_path.iterdir()) == sorted(writer.files[-2:])
+    assert rrd_rows(writer.files[-1])["/camera/cam0/image"] == 0
+    rows = rrd_rows(writer.files[-2])
+    assert rows["/camera"] == 1
+    assert rows["/camera/cam0/image"] >= 1
+
+
 def test_grasp_plan_writes_an_rrd(tmp_path: Path) -> None:
     import cv2
 

@@ -463,11 +463,14 @@ def test_check_config(tmp_path: Path) -> None:
     cfg = json.loads(out.stdout)
     assert cfg["cell"] == "press-3"
     assert cfg["workers"] == 3
+    assert cfg["record_keep_files"] == 0  # every file, unless asked
     # A client listens nowhere: the peer's default listen endpoint is not reported for it.
     assert cfg["zenoh"] == {"mode": "client", "listen": [], "connect": ["tcp/10.0.0.1:7447"]}
     for text, fragment in (
         ('[service]\ncell = "a/b"\n', "cell"),
         ("[service]\nworkers = 0\n", "workers"),
+        ("[service]\nrecord_keep_files = -1\n", "record_keep_files"),
+        ("[service]\nrecord_keep_files = true\n", "record_keep_files"),
         ("[service]\ncolour = 1\n", "unknown keys"),
         ('[zenoh]\nmode = "router"\n', "mode"),
         ("[zenoh\n", "bad.toml"),
