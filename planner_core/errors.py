@@ -38,9 +38,16 @@ class PartClippedError(PlannerError):
     def __init__(self, bbox: tuple[int, int, int, int], image_hw: tuple[int, int]) -> None:
         self.bbox = bbox
         self.image_hw = image_hw
-        x, y, w, h = bbox
         super().__init__(
-            f"part clipped by the image edge: bbox x={x} y={y} w={w} h={h} touches the border of "
-            f"a {image_hw[1]}x{image_hw[0]} image (move the part into view, or set "
+            f"{self.problem} (move the part into view, or set "
             f"PlannerConfig(on_clipped_part='skip'))"
+        )
+
+    @property
+    def problem(self) -> str:
+        """What is wrong, without the remedy (a caller may name its own)."""
+        x, y, w, h = self.bbox
+        return (
+            f"part clipped by the image edge: bbox x={x} y={y} w={w} h={h} touches the border "
+            f"of a {self.image_hw[1]}x{self.image_hw[0]} image"
         )

@@ -57,8 +57,9 @@ FloatArray = NDArray[np.float64]
 
 # Candidates worth scoring that a batch of levels holds at least (see _Candidates.batch_end).
 _MIN_BATCH = 30
-# Slack on _score's cost bound: it and the cost take the axis offset from different points of
-# the same line, which may differ in the last bits.
+# Slack on the cost bound (see _Candidates.of): it and the cost take the axis offset from
+# different points of the same line, which differ in the last bits: by a few ulps of the
+# part's reach, in part radii; times the weight of that term.
 _BOUND_SLACK = 1e-9
 # Opposite points closer than this along the ray mean a sliver thinner than a pixel.
 _MIN_THICKNESS_PX = 1.0
@@ -169,7 +170,8 @@ class _Candidates:
             x, y, ux, uy = ctx.rays[:, idx]
             com = axis_offset(x, y, ux, uy, ctx.centroid) / ctx.radius_px
             floor = config.a_curvature * (0.5 * spread1) + config.c_com_distance * com
-            work &= floor <= config.accept_cost + _BOUND_SLACK
+            slack = _BOUND_SLACK * (1.0 + config.c_com_distance * ctx.max_t_px / ctx.radius_px)
+            work &= floor <= config.accept_cost + slack
         work_before = np.zeros(idx.size + 1, np.int64)
         np.cumsum(work, out=work_before[1:])
         return _Candidates(starts, half, spread1, work, work_before)

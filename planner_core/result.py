@@ -129,9 +129,10 @@ class LevelStats:
     time_ms : float
         The level's share, milliseconds, of the wall time of the scoring batch it was scored
         in (with early stopping, levels are scored together until a batch holds some thirty
-        candidates that can be accepted; without it, all at once; the batch's time is shared
-        out by candidate count, and the first batch's includes the part's encoding and
-        tables).
+        candidates whose cost bound does not rule them out, or two levels at a time for a
+        trace observer, which gets every candidate scored; without early stopping, all at
+        once; the batch's time is shared out by candidate count, and the first batch's
+        includes the part's encoding and tables).
     """
 
     level: int

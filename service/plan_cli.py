@@ -113,12 +113,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         result = plan_grasp(image, gripper=gripper, config=config, trace=trace)
     except PartClippedError as exc:
-        print(f"grasp-plan: {exc}; or --on-clipped-part skip", file=sys.stderr)
+        print(
+            f"grasp-plan: {exc.problem} (move the part into view, or --on-clipped-part skip)",
+            file=sys.stderr,
+        )
         return 2
     except PlannerError as exc:
         print(f"grasp-plan: {exc}", file=sys.stderr)
         return 2
-    print(json.dumps(result.to_dict(), indent=2) if args.json else summarize(result.to_dict()))
+    # The files first: a reader of the printed result that stops early (| head) ends the
+    # command at the print.
+    code = 0
     if args.rrd:
         from service.sinks.rerun_writer import RerunWriter  # rerun is heavy: import on demand
 
@@ -126,10 +131,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             writer = RerunWriter(args.rrd)
             writer.write(trace.bundle)
             writer.close()
+            _log.info("rerun recording written to %s", args.rrd)
         except (OSError, RuntimeError) as exc:  # rerun raises RuntimeError for a bad path
             print(f"grasp-plan: cannot write {args.rrd}: {exc}", file=sys.stderr)
-            return 2
-        _log.info("rerun recording written to %s", args.rrd)
+            code = 2
     if args.overlay:
         canvas = draw_overlay(image, result, gripper=gripper, trace=trace)
         try:
@@ -137,12 +142,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             written = cv2.imwrite(str(args.overlay), canvas)
         except (OSError, cv2.error) as exc:  # a parent that is a file; an unknown extension
             print(f"grasp-plan: cannot write {args.overlay}: {exc}", file=sys.stderr)
-            return 2
-        if not written:
-            print(f"grasp-plan: cannot write {args.overlay}", file=sys.stderr)
-            return 2
-        _log.info("overlay written to %s", args.overlay)
-    return 0
+            code = 2
+        else:
+            if written:
+                _log.info("overlay written to %s", args.overlay)
+            else:
+                print(f"grasp-plan: cannot write {args.overlay}", file=sys.stderr)
+                code = 2
+    print(json.dumps(result.to_dict(), indent=2) if args.json else summarize(result.to_dict()))
+    return code
 
 
 if __name__ == "__main__":

@@ -16,25 +16,24 @@ def rotated_path(path: Path, index: int, *, default_suffix: str = "") -> Path:
     return path.with_name(f"{path.stem}-{index:04d}{path.suffix or default_suffix}")
 
 
-def drop_oldest(files: list[Path], *, keep: int) -> list[Path]:
-    """Delete the files of ``files`` (oldest first, the one being written last) but that one
-    and the ``keep`` before it (0: keep every file), those not deleted already; the ones
-    deleted now. (The finished files kept are the recent history, never less than ``keep``
-    whole files of it, however recently the current file was started.)
+def drop_oldest(files: list[Path], *, keep: int) -> Path | None:
+    """Called as each file of a recording opens (``files``: every one so far, oldest first,
+    the new one last): delete the one that leaves ``keep`` finished files beside the new one
+    (0: keep every file); the file deleted, if any. The finished files kept are the recent
+    history, never less than ``keep`` whole files of it, however recently the current file
+    was started.
 
     A file that cannot be deleted is logged and left: recording goes on.
     """
-    if keep <= 0:
-        return []
-    deleted = []
-    for old in files[: -(keep + 1)]:
-        try:
-            old.unlink()
-        except FileNotFoundError:
-            continue  # deleted at an earlier rotation (or by someone else)
-        except OSError as exc:
-            _log.warning("cannot delete the old recording file %s: %s", old, exc)
-            continue
-        _log.info("deleted the old recording file %s (keeping the newest %d finished)", old, keep)
-        deleted.append(old)
-    return deleted
+    if keep <= 0 or len(files) < keep + 2:
+        return None
+    old = files[-(keep + 2)]
+    try:
+        old.unlink()
+    except FileNotFoundError:
+        return None  # someone else deleted it
+    except OSError as exc:
+        _log.warning("cannot delete the old recording file %s: %s", old, exc)
+        return None
+    _log.info("deleted the old recording file %s (keeping the newest %d finished)", old, keep)
+    return old

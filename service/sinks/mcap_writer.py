@@ -114,7 +114,7 @@ from planner_core.overlay import REASON_COLOURS
 from service.sinks.base import PlanBundle
 from service.sinks.files import drop_oldest, rotated_path
 
-__all__ = ["JSON_SCHEMAS", "McapWriter", "rotated_path"]
+__all__ = ["JSON_SCHEMAS", "McapWriter"]
 
 _log = logging.getLogger("service.sinks.mcap")
 _P = TypeVar("_P", RawImage, CompressedImage, ImageAnnotations, Log)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import glob
 import logging
+import re
 import time
 from pathlib import Path
 
@@ -47,10 +48,15 @@ def writer_specs(config: ServiceConfig) -> list[WriterSpec]:
 
 def session_files(path: Path) -> list[Path]:
     """The files of the recording at ``path``: itself, then its rotated ``name-0001.ext``,
-    ``name-0002.ext``, ... (those that exist)."""
+    ``name-0002.ext``, ... ``name-10000.ext`` ... in order (those that exist)."""
     stem = glob.escape(path.stem)
-    rotated = sorted(path.parent.glob(f"{stem}-[0-9][0-9][0-9][0-9]{glob.escape(path.suffix)}"))
-    return [p for p in [path, *rotated] if p.exists()]
+    pattern = re.compile(rf"{re.escape(path.stem)}-(\d{{4,}}){re.escape(path.suffix)}")
+    rotated = [
+        (int(m.group(1)), p)
+        for p in path.parent.glob(f"{stem}-[0-9]*{glob.escape(path.suffix)}")
+        if (m := pattern.fullmatch(p.name))
+    ]
+    return [p for p in [path, *(p for _, p in sorted(rotated))] if p.exists()]
 
 
 def keep_previous(path: Path) -> list[Path]:

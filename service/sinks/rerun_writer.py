@@ -176,7 +176,6 @@ class RerunWriter:
         self._rec.log("camera", _annotations(), static=True)
         self.files.append(path)
         self._bytes_in_file = 0
-        # (Rerun may still be finishing the previous file: on POSIX deleting it is safe.)
         drop_oldest(self.files, keep=self.keep_files)
 
     def _rotate_if_large(self, bundle: PlanBundle) -> None:

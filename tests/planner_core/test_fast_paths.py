@@ -164,6 +164,45 @@ def test_planning_without_an_observer_skips_only_candidates_it_would_reject(
             assert not (batch.reason[skipped] == Reason.ACCEPTED).any()
 
 
+def test_the_cost_bound_holds_for_a_huge_axis_offset_weight() -> None:
+    # The bound takes the axis offset from the first contact's pixel, the cost from p1 on the
+    # same line: they differ in the last bits, which a weight of 1e8 makes ~1e-8. An
+    # accept_cost between the two must still accept the candidate without an observer.
+    img = demo_scene("circle").image
+    weight = 1e8
+    probe = PlannerConfig(
+        a_curvature=0.0,
+        b_parallelism=0.0,
+        c_com_distance=weight,
+        accept_cost=1e300,
+        early_stop=False,
+    )
+    rec = TraceRecorder()
+    plan_grasp(img, config=probe, trace=rec)
+    (region,) = seg.segment(img, probe).parts
+    ctx = planner_mod._context(region, probe)
+    x, y, ux, uy = ctx.rays[:, ctx.plan.order]
+    offset = np.abs((ctx.centroid[0] - x) * uy - (ctx.centroid[1] - y) * ux) / ctx.radius_px
+    starts = ctx.plan.starts
+    gap, cost = max(
+        (float(o - c), float(c))
+        for b in rec.candidates
+        for o, c in zip(offset[starts[b.level] : starts[b.level + 1]], b.com_distance, strict=True)
+        if np.isfinite(c)
+    )
+    assert gap > 0  # the bound's offset is above the cost's for some candidate
+    config = PlannerConfig(
+        a_curvature=0.0,
+        b_parallelism=0.0,
+        c_com_distance=weight,
+        accept_cost=weight * (cost + gap / 2),
+        early_stop=False,
+    )
+    fast = plan_grasp(img, config=config)
+    full = plan_grasp(img, config=config, trace=TraceRecorder())
+    assert strip_timing(fast.to_dict()) == strip_timing(full.to_dict())
+
+
 def test_the_cost_bound_leaves_out_most_of_a_concave_parts_coarse_candidates() -> None:
     # So that the test above is not vacuous: on the L shape most of the first two levels'
     # candidates cannot be accepted, whatever their opposite contact.

@@ -180,3 +180,26 @@ def test_record_keep_files_reaches_both_writers(tmp_path: Path) -> None:
     hub.submit(_bundle("ellipse", 0))
     hub.close()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.mcap", "a.rrd"]
+
+
+def test_session_files_past_9999_rotations(tmp_path: Path) -> None:
+    """Rotated names grow to five digits at index 10000; a restart must move those aside too
+    (they were missed, and the new session could overwrite them)."""
+    from service.sinks.files import rotated_path
+    from service.sinks.open import keep_previous, session_files
+
+    path = tmp_path / "cell.mcap"
+    names = [rotated_path(path, i) for i in (0, 1, 9999, 10000, 10001)]
+    for n in names:
+        n.write_bytes(b"x")
+    for other in ("cell-1.mcap", "cell-0001.rrd", "cellar-0001.mcap", "cell-0002x.mcap"):
+        (tmp_path / other).write_bytes(b"not this session")
+    assert session_files(path) == names
+    moved = keep_previous(path)
+    assert len(moved) == 5
+    assert session_files(path) == []
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("cell-")) == [
+        "cell-0001.rrd",
+        "cell-0002x.mcap",
+        "cell-1.mcap",
+    ]

@@ -26,7 +26,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from quadgrasp_client.client import GraspClient
-from quadgrasp_client.console import quiet_when_stdout_closes
+from quadgrasp_client.console import quiet_when_stdout_closes, stdout_closed
 from quadgrasp_client.errors import (
     GraspTimeout,
     ProtocolError,
@@ -375,9 +375,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (GraspTimeout, ServiceUnavailable) as exc:
         print(f"grasp-client: {exc}", file=sys.stderr)
         return 4
-    except BrokenPipeError:
-        raise  # standard output closed (see quiet_when_stdout_closes)
     except (QuadgraspError, OSError) as exc:
+        if isinstance(exc, BrokenPipeError) and stdout_closed():
+            raise  # see quiet_when_stdout_closes
         print(f"grasp-client: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

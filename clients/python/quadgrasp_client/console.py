@@ -21,8 +21,9 @@ EXIT_STDOUT_CLOSED = 128 + int(signal.SIGPIPE) if hasattr(signal, "SIGPIPE") els
 def quiet_when_stdout_closes(main: Callable[P, int]) -> Callable[P, int]:
     """Wrap a command's ``main`` so that output to a reader that has gone
     (``grasp-plan part.png --json | head -c 100``) ends it with :data:`EXIT_STDOUT_CLOSED`, as
-    a Unix tool stops, instead of a BrokenPipeError traceback. A broken pipe that is not
-    standard output's (a socket, a child process's pipe) is raised as before.
+    a Unix tool stops, instead of a BrokenPipeError traceback. A broken pipe while standard
+    output is fine (a socket's, a child process's pipe) is raised as before; where standard
+    output cannot be polled (Windows), every one is.
 
     Parameters
     ----------
@@ -58,13 +59,13 @@ def quiet_when_stdout_closes(main: Callable[P, int]) -> Callable[P, int]:
 
 def stdout_closed() -> bool:
     """Whether standard output is a pipe or socket whose reader has gone (poll reports an
-    error on it; without poll, on Windows, any broken pipe is taken to be it)."""
+    error on it; False where there is no poll, on Windows)."""
     try:
         fd = sys.stdout.fileno()
     except (AttributeError, ValueError, OSError):  # replaced (tests) or closed
         return False
     if not hasattr(select, "poll"):
-        return True
+        return False
     poller = select.poll()
     poller.register(fd, select.POLLOUT)
     return any(events & (select.POLLERR | select.POLLHUP) for _, events in poller.poll(0))
