@@ -13,15 +13,23 @@
                                                 publish frames and to plan: docs/security.md)
     grasp-replay FILE.mcap --summary            the session's golden summary (JSON)
 
-Files cut short by a crash are read up to their last complete chunk.
+Files cut short by a crash (or with a corrupt tail) are read up to their last complete chunk.
+One file at a time: a rotated session (name.mcap, name-0001.mcap, ...) is replayed file by
+file, in order.
+
+Exit codes: 0 done (every plan the same, every query answered); 1 --verify found a
+difference, or --republish had a query fail; 2 bad usage, a file that is no MCAP file or
+holds no recorded request, an OUT.rrd that cannot be written, a service that cannot be
+reached.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import logging
-import struct
+import os
 import sys
 import time
 from collections.abc import Iterator, Sequence
@@ -34,7 +42,6 @@ from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from google.protobuf.message import DecodeError
-from mcap.exceptions import McapError
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 from numpy.typing import NDArray
@@ -152,8 +159,10 @@ def read_session(path: Path) -> Iterator[RecordedPlan | RecordedLogLine]:
         if f.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
             raise RecordingError(path, "is not an MCAP file (it does not start with MCAP's magic)")
         f.seek(0)
+        good = 0  # the file is read whole up to here (the end of the last chunk read)
         try:
             for record in StreamReader(f, skip_magic=False).records:
+                good = f.tell()
                 if isinstance(record, Channel):
                     channels[record.id] = record
                     continue
@@ -163,7 +172,7 @@ def read_session(path: Path) -> Iterator[RecordedPlan | RecordedLogLine]:
                 if topic == TOPIC_REQUEST:
                     if current is not None:
                         yield current
-                    current = RecordedPlan(_json(path, topic, record.data), record.log_time)
+                    current = RecordedPlan(_request(path, record.data), record.log_time)
                 elif topic == TOPIC_SERVICE_LOG:
                     if current is not None:
                         yield current
@@ -171,12 +180,17 @@ def read_session(path: Path) -> Iterator[RecordedPlan | RecordedLogLine]:
                     yield _log_line(path, record)
                 elif current is not None:
                     _add(path, current, topic, record.data)
-        except (McapError, EOFError, struct.error) as exc:
-            # A crash leaves a partial last chunk (or summary): what came before it is good.
+        except RecordingError:
+            raise
+        except Exception as exc:
+            # A crash leaves a partial last chunk (or summary), a power loss perhaps a tail of
+            # zeros: the records of the chunks before it are good. (mcap raises McapError,
+            # EOFError or struct.error on a cut file; a corrupt chunk fails in its
+            # decompressor, a corrupt string in UTF-8 decoding.)
             _log.warning(
-                "%s ends early at byte %d of %d (%s: %s); read up to its last complete chunk",
+                "%s cannot be read beyond byte %d of %d (%s: %s); read up to there",
                 path,
-                f.tell(),
+                good,
                 path.stat().st_size,
                 type(exc).__name__,
                 exc,
@@ -200,6 +214,20 @@ def _log_line(path: Path, record: Message) -> RecordedLogLine:
         else record.log_time
     )
     return RecordedLogLine(_LEVEL_NAMES.get(log.level, "INFO"), log.name, log.message, stamp_ns)
+
+
+def _request(path: Path, data: bytes) -> dict[str, Any]:
+    """A recorded request (what the service records on ``/quadgrasp/request``: the query
+    with the gripper and planner config it planned with); RecordingError if it is none."""
+    req = _json(path, TOPIC_REQUEST, data)
+    missing = [k for k in ("camera", "gripper", "config") if k not in req]
+    if missing or not isinstance(req["gripper"], dict) or not isinstance(req["config"], dict):
+        raise RecordingError(
+            path,
+            f"a message on {TOPIC_REQUEST} is not a request quadgrasp records "
+            f"({'no ' + ', '.join(missing) if missing else 'gripper or config not an object'})",
+        )
+    return req
 
 
 def _json(path: Path, topic: str, data: bytes) -> dict[str, Any]:
@@ -381,6 +409,8 @@ def summary(path: Path) -> dict[str, Any]:
                 else strip_timing({k: plan.reply[k] for k in COMPARED_KEYS if k in plan.reply}),
             }
         )
+    if not plans:
+        raise RecordingError(path, _NO_PLANS)
     return {
         "file": path.name,
         "plans": len(plans),
@@ -435,7 +465,7 @@ def to_rrd(path: Path, out: Path) -> int:
     """
     from service.sinks.rerun_writer import RerunWriter  # rerun is heavy: import on demand
 
-    if out.resolve() == path.resolve():
+    if out.resolve() == path.resolve() or (out.exists() and os.path.samefile(out, path)):
         raise RecordingError(out, "is the session being converted: give another OUT.rrd")
     writer: RerunWriter | None = None
     waiting: list[PlanBundle] = []  # log lines before the first plan
@@ -453,7 +483,9 @@ def to_rrd(path: Path, out: Path) -> int:
             bundle = _traced(item, n)
             if writer is None:
                 try:
-                    writer = RerunWriter(out)
+                    # One file, as asked: the service's rotation (by size) is for sessions
+                    # that never end.
+                    writer = RerunWriter(out, max_bytes=sys.maxsize)
                 except (OSError, RuntimeError) as exc:  # rerun raises RuntimeError for paths
                     raise RecordingError(out, f"cannot be written: {exc}") from exc
                 for line in waiting:
@@ -493,6 +525,11 @@ def republish(
     client's for a secured cell (one identity both publishes and queries)."""
     publishers: dict[str, CameraPublisher] = {}
     answered = failed = 0
+    # The file is checked before the session opens (RecordingError: no session, no plan).
+    plans = read_plans(path)
+    first = next(plans, None)
+    if first is None:
+        raise RecordingError(path, _NO_PLANS)
     with GraspClient(
         cell, connect=connect, timeout_s=timeout_s, tls=tls, credentials=credentials
     ) as client:
@@ -500,7 +537,7 @@ def republish(
         start_wall = time.monotonic()
         start_log: int | None = None
         try:
-            for plan in read_plans(path):
+            for plan in itertools.chain([first], plans):
                 req = plan.request
                 start_log = plan.log_time_ns if start_log is None else start_log
                 due = start_wall + (plan.log_time_ns - start_log) * 1e-9 / speed
@@ -604,7 +641,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             tls=tls,
             credentials=credentials,
         )
-    except QuadgraspError as exc:  # no session (refused, unreachable), no service
+    except (QuadgraspError, RecordingError) as exc:  # no session, no service; no recording
         print(f"grasp-replay: {exc}", file=sys.stderr)
         return 2
 

@@ -7,6 +7,9 @@ from pathlib import Path
 
 _log = logging.getLogger("service.sinks")
 
+# The MCAP writer's suffix for the rotated files of a path that has none.
+MCAP_SUFFIX = ".mcap"
+
 
 def rotated_path(path: Path, index: int, *, default_suffix: str = "") -> Path:
     """The index-th file of a rotated recording: ``path`` itself, then ``name-0001.ext``,

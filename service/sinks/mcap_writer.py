@@ -112,7 +112,7 @@ from planner_core import (
 from planner_core.collision import finger_corners
 from planner_core.overlay import REASON_COLOURS
 from service.sinks.base import PlanBundle
-from service.sinks.files import drop_oldest, rotated_path
+from service.sinks.files import MCAP_SUFFIX, drop_oldest, rotated_path
 
 __all__ = ["JSON_SCHEMAS", "McapWriter"]
 
@@ -740,7 +740,7 @@ class McapWriter:
     # --- files ---
 
     def _open(self) -> None:
-        path = rotated_path(self.path, len(self.paths), default_suffix=".mcap")
+        path = rotated_path(self.path, len(self.paths), default_suffix=MCAP_SUFFIX)
         path.parent.mkdir(parents=True, exist_ok=True)
         stream = path.open("wb")
         try:

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from service.config import ServiceConfig
+from service.sinks.files import MCAP_SUFFIX
 from service.sinks.process import ProcessSinkHub, WriterSpec
 
 _log = logging.getLogger("service.sinks")
@@ -46,25 +47,27 @@ def writer_specs(config: ServiceConfig) -> list[WriterSpec]:
     return specs
 
 
-def session_files(path: Path) -> list[Path]:
+def session_files(path: Path, *, default_suffix: str = "") -> list[Path]:
     """The files of the recording at ``path``: itself, then its rotated ``name-0001.ext``,
-    ``name-0002.ext``, ... ``name-10000.ext`` ... in order (those that exist)."""
-    stem = glob.escape(path.stem)
-    pattern = re.compile(rf"{re.escape(path.stem)}-(\d{{4,}}){re.escape(path.suffix)}")
+    ``name-0002.ext``, ... ``name-10000.ext`` ... in order (those that exist;
+    ``default_suffix`` is the writer's for a path without one, see
+    :func:`~service.sinks.files.rotated_path`)."""
+    stem, suffix = glob.escape(path.stem), path.suffix or default_suffix
+    pattern = re.compile(rf"{re.escape(path.stem)}-(\d{{4,}}){re.escape(suffix)}")
     rotated = [
         (int(m.group(1)), p)
-        for p in path.parent.glob(f"{stem}-[0-9]*{glob.escape(path.suffix)}")
+        for p in path.parent.glob(f"{stem}-[0-9]*{glob.escape(suffix)}")
         if (m := pattern.fullmatch(p.name))
     ]
     return [p for p in [path, *(p for _, p in sorted(rotated))] if p.exists()]
 
 
-def keep_previous(path: Path) -> list[Path]:
+def keep_previous(path: Path, *, default_suffix: str = "") -> list[Path]:
     """Move the recording a previous run left at ``path`` (with its rotated files) aside, to
     ``name.<its time>.ext`` (``name.<its time>-0001.ext``, ...): a restarted service must not
     overwrite the session before it, often the one that shows why it stopped. The new names.
     """
-    files = session_files(path)
+    files = session_files(path, default_suffix=default_suffix)
     if not files:
         return []
     stamp = time.strftime("%Y%m%dT%H%M%S", time.localtime(files[0].stat().st_mtime))
@@ -87,7 +90,8 @@ def open_sinks(config: ServiceConfig) -> ProcessSinkHub | None:
     specs = writer_specs(config)
     if not specs:
         return None
-    for target in (config.rrd, config.mcap):
-        if target is not None:
-            keep_previous(Path(target))
+    if config.rrd is not None:
+        keep_previous(Path(config.rrd))
+    if config.mcap is not None:
+        keep_previous(Path(config.mcap), default_suffix=MCAP_SUFFIX)
     return ProcessSinkHub(specs, queue_depth=config.record_queue_depth)

@@ -203,3 +203,19 @@ def test_session_files_past_9999_rotations(tmp_path: Path) -> None:
         "cell-0002x.mcap",
         "cell-1.mcap",
     ]
+
+
+def test_a_restart_keeps_a_suffixless_mcap_session_whole(tmp_path: Path) -> None:
+    """``--mcap sess``: the MCAP writer names its rotated files sess-0001.mcap; a restart
+    moved ``sess`` aside and left those to be overwritten."""
+    from service.sinks.files import MCAP_SUFFIX, rotated_path
+    from service.sinks.open import keep_previous
+
+    path = tmp_path / "sess"
+    files = [rotated_path(path, i, default_suffix=MCAP_SUFFIX) for i in range(3)]
+    assert [f.name for f in files] == ["sess", "sess-0001.mcap", "sess-0002.mcap"]
+    for f in files:
+        f.write_bytes(b"first run")
+    moved = keep_previous(path, default_suffix=MCAP_SUFFIX)
+    assert len(moved) == 3
+    assert not any(f.exists() for f in files)

@@ -19,7 +19,7 @@ from service.replay import main as replay_main
 from service.replay import read_plans, summary, verify
 from service.sinks.base import PlanBundle, PlanContext, PlanRecorder
 from service.sinks.mcap_writer import McapWriter
-from tests.conftest import ServiceProcess, rrd_rows, start_service_in
+from tests.conftest import ServiceProcess, free_port, rrd_rows, start_service_in
 
 RECORDINGS = Path(__file__).resolve().parents[2] / "recordings"
 SESSIONS = sorted(RECORDINGS.glob("*.mcap"))
@@ -151,16 +151,16 @@ def test_republish_to_a_live_service(service: ServiceProcess, tmp_path: Path) ->
     assert f"{golden['planned']} queries answered, 0 failed" in out.stdout
 
 
-def _foreign_mcap(path: Path) -> Path:
-    """A valid MCAP file another tool wrote: no quadgrasp topic in it."""
+def _foreign_mcap(path: Path, *, topic: str = "/other", data: bytes = b"{}") -> Path:
+    """A valid MCAP file another tool wrote (by default, no quadgrasp topic in it)."""
     from mcap.writer import Writer
 
     with path.open("wb") as f:
         w = Writer(f)
         w.start()
         schema = w.register_schema("x", "jsonschema", b"{}")
-        channel = w.register_channel("/other", "json", schema)
-        w.add_message(channel, 0, b"{}", 0)
+        channel = w.register_channel(topic, "json", schema)
+        w.add_message(channel, 0, data, 0)
         w.finish()
     return path
 
@@ -173,6 +173,13 @@ def _foreign_mcap(path: Path) -> Path:
         (b"RRF2....", "--rrd", "is not an MCAP file"),
         (None, "--verify", "holds no recorded plan request"),
         (None, "--rrd", "holds no recorded plan request"),
+        # --summary printed "plans": 0 with exit 0, --republish answered 0 queries with exit 0
+        # (and a file that is no MCAP file was a traceback there, after connecting).
+        (None, "--summary", "holds no recorded plan request"),
+        (None, "--republish", "holds no recorded plan request"),
+        (b"hello\n", "--republish", "is not an MCAP file"),
+        ("request", "--rrd", "is not a request quadgrasp records (no gripper, config)"),
+        ("request", "--verify", "is not a request quadgrasp records"),
     ],
 )
 def test_a_file_that_is_no_session_is_an_error_not_a_pass(
@@ -187,10 +194,14 @@ def test_a_file_that_is_no_session_is_an_error_not_a_pass(
     path = tmp_path / "x.mcap"
     if content is None:
         _foreign_mcap(path)
+    elif content == "request":
+        _foreign_mcap(path, topic="/quadgrasp/request", data=b'{"camera": "cam0"}')
     else:
         path.write_bytes(content)
     out = tmp_path / "out.rrd"
     args = [str(path), mode, *([str(out)] if mode == "--rrd" else [])]
+    if mode == "--republish":  # nothing listens there: the file must be refused first
+        args += ["--connect", f"tcp/127.0.0.1:{free_port()}", "--timeout", "0.5"]
     assert replay_main(args) == 2
     err = capsys.readouterr().err
     assert fragment in err
@@ -203,7 +214,28 @@ def test_rrd_refuses_to_overwrite_the_session_it_converts(tmp_path: Path) -> Non
     shutil.copy(RECORDINGS / "cell.mcap", victim)
     before = victim.read_bytes()
     assert replay_main([str(victim), "--rrd", str(victim)]) == 2
+    # Through a hard link too (it used to convert onto the file it was reading).
+    link = tmp_path / "link.mcap"
+    link.hardlink_to(victim)
+    assert replay_main([str(link), "--rrd", str(victim)]) == 2
     assert victim.read_bytes() == before
+
+
+def test_a_corrupt_tail_reads_to_the_last_good_chunk(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], caplog: pytest.LogCaptureFixture
+) -> None:
+    """A power loss may leave zeros at the end of a file: its decompressor failed with a
+    ZstdError traceback in every mode."""
+    data = (RECORDINGS / "tray.mcap").read_bytes()
+    bad = tmp_path / "zeros.mcap"
+    bad.write_bytes(data[: len(data) * 2 // 3] + bytes(4096))
+    assert replay_main([str(bad), "--summary"]) == 0
+    captured = capsys.readouterr()
+    assert "Traceback" not in captured.err
+    assert "cannot be read beyond byte" in caplog.text
+    plans = json.loads(captured.out)["plans"]
+    assert 0 < plans < summary(RECORDINGS / "tray.mcap")["plans"]
+    assert replay_main([str(bad), "--verify"]) == 0
 
 
 @pytest.mark.parametrize("keep", [4, 20, 100, -1000])
