@@ -17,8 +17,9 @@ Files cut short by a crash (or with a corrupt tail) are read up to their last co
 One file at a time: a rotated session (name.mcap, name-0001.mcap, ...) is replayed file by
 file, in order.
 
-Exit codes: 0 done (every plan the same, every query answered); 1 --verify found a
-difference, or --republish had a query fail; 2 bad usage, a file that is no MCAP file or
+Exit codes: 0 done (every plan the same, every query answered as recorded); 1 --verify found
+a difference, or --republish had a query fail (no answer, or an error the recording does not
+have for it); 2 bad usage, a file that is no MCAP file or
 holds no recorded request, an OUT.rrd that cannot be written, a service that cannot be
 reached.
 """
@@ -524,7 +525,7 @@ def republish(
     pace (``speed`` x); 0 when every query was answered. ``tls`` and ``credentials`` are the
     client's for a secured cell (one identity both publishes and queries)."""
     publishers: dict[str, CameraPublisher] = {}
-    answered = failed = 0
+    answered = reproduced = failed = skipped = 0
     # The file is checked before the session opens (RecordingError: no session, no plan).
     plans = read_plans(path)
     first = next(plans, None)
@@ -542,7 +543,8 @@ def republish(
                 start_log = plan.log_time_ns if start_log is None else start_log
                 due = start_wall + (plan.log_time_ns - start_log) * 1e-9 / speed
                 time.sleep(max(0.0, due - time.monotonic()))
-                if plan.image is None:
+                if plan.image is None:  # refused before planning: there is no frame to send
+                    skipped += 1
                     continue
                 camera = str(req["camera"])
                 if camera not in publishers:
@@ -577,12 +579,22 @@ def republish(
                     answered += 1
                     print(f"frame {req['frame_id']} of {camera}: {reply.status}")
                 except (QuadgraspError, TimeoutError) as exc:
-                    failed += 1
-                    print(f"frame {req['frame_id']} of {camera}: {exc}")
+                    code = getattr(exc, "code", None)
+                    if code is not None and (plan.error or "").startswith(f"[{code}]"):
+                        # The recorded answer was this error too: reproduced, not a failure.
+                        answered += 1
+                        reproduced += 1
+                        print(f"frame {req['frame_id']} of {camera}: {exc} (as recorded)")
+                    else:
+                        failed += 1
+                        print(f"frame {req['frame_id']} of {camera}: {exc}")
         finally:
             for pub in publishers.values():
                 pub.close()
-    print(f"{path}: {answered} queries answered, {failed} failed")
+    print(
+        f"{path}: {answered} queries answered ({reproduced} with the error recorded for them), "
+        f"{failed} failed, {skipped} not sent (refused before planning: no frame recorded)"
+    )
     return 1 if failed else 0
 
 

@@ -148,7 +148,8 @@ def test_republish_to_a_live_service(service: ServiceProcess, tmp_path: Path) ->
     out = _republish(session, service.endpoint)
     assert out.returncode == 0, out.stdout + out.stderr
     golden = json.loads((RECORDINGS / "shapes.summary.json").read_text())
-    assert f"{golden['planned']} queries answered, 0 failed" in out.stdout
+    want = f"{golden['planned']} queries answered (0 with the error recorded for them), 0 failed"
+    assert want in out.stdout
 
 
 def _foreign_mcap(path: Path, *, topic: str = "/other", data: bytes = b"{}") -> Path:
@@ -275,10 +276,18 @@ def test_republish_a_calibrated_session_with_selectors_and_a_gripper_in_mm(
     finally:
         assert svc.stop() == 0, svc.log()
     golden = json.loads((RECORDINGS / "cell.summary.json").read_text())
-    assert f"{golden['planned']} queries answered, {golden['errors']} failed" in out.stdout, (
-        out.stdout + out.stderr
-    )
+    # The refused one (part_not_found, after planning) is refused again: as recorded, no
+    # failure (it was counted failed, exit 1).
+    refused = [r for r in golden["requests"] if r["error"] is not None]
+    assert [r["image_shape"] is not None for r in refused] == [True] * len(refused)
+    total = golden["planned"] + len(refused)
+    assert (
+        f"{total} queries answered ({len(refused)} with the error recorded for them), "
+        "0 failed, 0 not sent" in out.stdout
+    ), out.stdout + out.stderr
     assert "part_not_found" in out.stdout
+    assert "(as recorded)" in out.stdout
+    assert out.returncode == 0
 
 
 def test_rrd_conversion_keeps_the_recorded_query_numbers(tmp_path: Path) -> None:

@@ -714,7 +714,9 @@ allow = ["publish_frames", "plan", "health"]
         assert svc.stop() == 0, svc.log()
     golden = json.loads((recordings / "shapes.summary.json").read_text())
     assert good.returncode == 0, good.stdout + good.stderr
-    assert f"{golden['planned']} queries answered, 0 failed" in good.stdout
+    assert (
+        f"{golden['planned']} queries answered (0 with the error recorded for them)" in good.stdout
+    )
     assert refused.returncode == 2, refused.stdout + refused.stderr
     assert "cannot open a zenoh session" in refused.stderr
     assert served == golden["planned"]
