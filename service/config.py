@@ -21,6 +21,7 @@ queue_depth = 16                   # queries waiting beyond that are answered "b
 frames_per_camera = 8              # frames kept per camera for frame_id lookups
 max_frame_bytes = 67108864         # 64 MiB
 max_frame_pixels = 50000000
+max_frame_store_bytes = 1073741824 # 1 GiB: camera frames kept in all; the oldest go first
 rrd = "out/session.rrd"            # record every plan to Rerun (default: off)
 rerun_connect = "rerun+http://127.0.0.1:9876/proxy"   # and/or stream to a live viewer
 mcap = "out/session.mcap"          # record to MCAP (default: off)
@@ -197,6 +198,10 @@ class ServiceConfig:
     frames_per_camera: int = 8
     max_frame_bytes: int = 64 * 1024 * 1024
     max_frame_pixels: int = 50_000_000
+    # All the camera frames kept, payload bytes: beyond it the oldest go first (of whichever
+    # camera), so what the cameras send cannot exhaust memory (64 cameras x 8 frames of
+    # max_frame_bytes would be 32 GiB).
+    max_frame_store_bytes: int = 1 << 30
     rrd: str | None = None
     rerun_connect: str | None = None
     mcap: str | None = None
@@ -223,6 +228,7 @@ class ServiceConfig:
             ("frames_per_camera", 1, 1000),
             ("max_frame_bytes", 1024, 2**40),
             ("max_frame_pixels", 64, 2**31),
+            ("max_frame_store_bytes", 1024, 2**44),
         ):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or not lo <= value <= hi:
@@ -230,6 +236,12 @@ class ServiceConfig:
                     f"service.{name}", f"must be an integer in [{lo}, {hi}], got {value!r}"
                 )
 
+        if self.max_frame_store_bytes < self.max_frame_bytes:
+            raise ConfigError(
+                "service.max_frame_store_bytes",
+                f"must hold a frame of max_frame_bytes ({self.max_frame_bytes}), "
+                f"got {self.max_frame_store_bytes}",
+            )
         for name in ("rrd", "rerun_connect", "mcap"):
             value = getattr(self, name)
             if value is not None and (not isinstance(value, str) or not value):

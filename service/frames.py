@@ -19,31 +19,64 @@ class StoredFrame:
     info: FrameInfo
 
 
-class FrameStore:
-    """Keeps the last ``per_camera`` frames of every camera (thread-safe).
+# Cameras whose frames are kept; one more evicts the one least recently heard from.
+MAX_CAMERAS = 64
 
-    Memory is bounded by ``per_camera`` times ``max_cameras`` frames; a camera beyond
-    ``max_cameras`` evicts the one least recently heard from.
+
+class FrameStore:
+    """Keeps the last ``per_camera`` frames of every camera (thread-safe), at most
+    ``max_bytes`` of frame payloads in all.
+
+    Beyond ``max_cameras`` cameras, the one least recently heard from is forgotten; beyond
+    ``max_bytes``, the oldest frames go first, of whichever camera (a camera left without
+    frames is forgotten). So memory is bounded by ``max_bytes`` (plus the frame being
+    stored), whatever the cameras send: per frame, the payload is at most the service's
+    ``max_frame_bytes``, which ``max_bytes`` must hold.
     """
 
-    def __init__(self, per_camera: int, *, max_cameras: int = 64) -> None:
+    def __init__(
+        self, per_camera: int, *, max_cameras: int = MAX_CAMERAS, max_bytes: int | None = None
+    ) -> None:
         self._per_camera = per_camera
         self._max_cameras = max_cameras
+        self._max_bytes = max_bytes
         self._lock = threading.Lock()
         self._cameras: OrderedDict[str, OrderedDict[int, StoredFrame]] = OrderedDict()
+        # Every frame kept, oldest first, for the byte budget.
+        self._arrivals: OrderedDict[tuple[str, int], int] = OrderedDict()
+        self.bytes = 0  # payload bytes kept
         self.received = 0
+
+    def _forget(self, camera: str, frame_id: int) -> None:
+        """Drop one kept frame from the arrival order and the byte count (the lock held)."""
+        self.bytes -= self._arrivals.pop((camera, frame_id))
 
     def put(self, camera: str, frame: StoredFrame) -> None:
         """Store a frame (a repeated frame id replaces the older frame)."""
+        frame_id = frame.info.frame_id
         with self._lock:
             frames = self._cameras.pop(camera, None) or OrderedDict()
             self._cameras[camera] = frames
-            frames.pop(frame.info.frame_id, None)
-            frames[frame.info.frame_id] = frame
+            if frames.pop(frame_id, None) is not None:
+                self._forget(camera, frame_id)
+            frames[frame_id] = frame
+            self._arrivals[(camera, frame_id)] = len(frame.data)
+            self.bytes += len(frame.data)
             while len(frames) > self._per_camera:
-                frames.popitem(last=False)
+                self._forget(camera, frames.popitem(last=False)[0])
             while len(self._cameras) > self._max_cameras:
-                self._cameras.popitem(last=False)
+                gone, old = self._cameras.popitem(last=False)
+                for old_id in old:
+                    self._forget(gone, old_id)
+            while self._max_bytes is not None and self.bytes > self._max_bytes:
+                (cam, old_id), _ = next(iter(self._arrivals.items()))
+                if (cam, old_id) == (camera, frame_id):
+                    break  # the frame just stored stays, even alone over the budget
+                self._forget(cam, old_id)
+                kept = self._cameras[cam]
+                del kept[old_id]
+                if not kept:
+                    del self._cameras[cam]
             self.received += 1
 
     def get(self, camera: str, frame_id: int | None) -> StoredFrame:

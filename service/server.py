@@ -105,7 +105,7 @@ class GraspService:
     def __init__(self, config: ServiceConfig) -> None:
         self.config = config
         self.keys = Keys(config.cell, config.prefix)
-        self.store = FrameStore(config.frames_per_camera)
+        self.store = FrameStore(config.frames_per_camera, max_bytes=config.max_frame_store_bytes)
         self.counters = _Counters()
         self._jobs: queue.Queue[_Job | None] = queue.Queue(maxsize=config.queue_depth)
         self._threads: list[threading.Thread] = []
@@ -237,6 +237,7 @@ class GraspService:
             "cell": self.config.cell,
             "uptime_s": time.monotonic() - self._started,
             "frames_received": self.store.received,
+            "frames_kept_bytes": self.store.bytes,
             **self.counters.snapshot(),
             "queued": self._jobs.qsize(),
             "recording": None if self.sinks is None else self.sinks.stats(),
