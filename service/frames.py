@@ -29,9 +29,10 @@ class FrameStore:
 
     Beyond ``max_cameras`` cameras, the one least recently heard from is forgotten; beyond
     ``max_bytes``, the oldest frames go first, of whichever camera (a camera left without
-    frames is forgotten). So memory is bounded by ``max_bytes`` (plus the frame being
-    stored), whatever the cameras send: per frame, the payload is at most the service's
-    ``max_frame_bytes``, which ``max_bytes`` must hold.
+    frames is forgotten). So the store's memory is bounded by ``max_bytes`` (plus the frame
+    being stored), whatever the cameras send: per frame, the payload is at most the
+    service's ``max_frame_bytes``, which ``max_bytes`` must hold. (A frame being planned, or
+    waiting in the recording backlog, is held there too until then.)
     """
 
     def __init__(

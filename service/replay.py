@@ -17,8 +17,9 @@ Files cut short by a crash (or with a corrupt tail) are read up to their last co
 One file at a time: a rotated session (name.mcap, name-0001.mcap, ...) is replayed file by
 file, in order.
 
-Exit codes: 0 done (every plan the same, every query answered as recorded); 1 --verify found
-a difference, or --republish had a query fail (no answer, or an error the recording does not
+Exit codes: 0 done (--verify: every plan the same; --republish: every query answered, with a
+plan or with the error recorded for it, the plans not compared); 1 --verify found a
+difference, or --republish had a query fail (no answer, or an error the recording does not
 have for it); 2 bad usage, a file that is no MCAP file or
 holds no recorded request, an OUT.rrd that cannot be written, a service that cannot be
 reached.
@@ -36,7 +37,7 @@ import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
@@ -46,7 +47,7 @@ from google.protobuf.message import DecodeError
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 from numpy.typing import NDArray
-from quadgrasp_client import CameraPublisher, GraspClient, QuadgraspError
+from quadgrasp_client import CameraPublisher, GraspClient, QuadgraspError, ServiceError
 from quadgrasp_client.cli import add_security_arguments, security_from_args
 from quadgrasp_client.console import quiet_when_stdout_closes
 from quadgrasp_client.protocol import FrameInfo, PartSelector
@@ -136,21 +137,28 @@ def _decode_compressed(msg: CompressedImage) -> NDArray[np.uint8]:
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
-def read_plans(path: Path) -> Iterator[RecordedPlan]:
-    """The recorded plans of an MCAP file, in order (a cut file: up to its last chunk).
+def read_plans(path: Path, *, stopped: list[int] | None = None) -> Iterator[RecordedPlan]:
+    """The recorded plans of an MCAP file, in order (a cut file: up to its last chunk; see
+    :func:`read_session` for ``stopped``).
 
     Raises RecordingError: not an MCAP file, or a message on one of quadgrasp's topics that
     does not decode as what the service writes there.
     """
-    for item in read_session(path):
+    for item in read_session(path, stopped=stopped):
         if isinstance(item, RecordedPlan):
             yield item
 
 
-def read_session(path: Path) -> Iterator[RecordedPlan | RecordedLogLine]:
+def read_session(
+    path: Path, *, stopped: list[int] | None = None
+) -> Iterator[RecordedPlan | RecordedLogLine]:
     """The recorded plans and service log lines of an MCAP file, in recorded order (a cut
     file: up to its last chunk). The recorder writes one plan or log line at a time, so a
     plan is whole when the next request or log line comes.
+
+    A file whose records cannot be read beyond some byte (cut short by a crash, a corrupt
+    tail or chunk) is read up to there, with a warning; that byte is appended to
+    ``stopped`` when given.
 
     Raises RecordingError as :func:`read_plans` does.
     """
@@ -160,34 +168,43 @@ def read_session(path: Path) -> Iterator[RecordedPlan | RecordedLogLine]:
         if f.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
             raise RecordingError(path, "is not an MCAP file (it does not start with MCAP's magic)")
         f.seek(0)
-        good = 0  # the file is read whole up to here (the end of the last chunk read)
+        for record in _records(path, f, stopped):
+            if isinstance(record, Channel):
+                channels[record.id] = record
+                continue
+            if not isinstance(record, Message) or record.channel_id not in channels:
+                continue
+            topic = channels[record.channel_id].topic
+            if topic == TOPIC_REQUEST:
+                if current is not None:
+                    yield current
+                current = RecordedPlan(_request(path, record.data), record.log_time)
+            elif topic == TOPIC_SERVICE_LOG:
+                if current is not None:
+                    yield current
+                    current = None
+                yield _log_line(path, record)
+            elif current is not None:
+                _add(path, current, topic, record.data)
+    if current is not None:
+        yield current
+
+
+def _records(path: Path, f: IO[bytes], stopped: list[int] | None) -> Iterator[object]:
+    """The file's records, up to where they cannot be read (see :func:`read_session`). Only
+    reading the file's bytes ends here; what is done with a record is the caller's."""
+    good = 0  # the file is read whole up to here (the end of the last chunk read)
+    records = iter(StreamReader(f, skip_magic=False).records)
+    while True:
         try:
-            for record in StreamReader(f, skip_magic=False).records:
-                good = f.tell()
-                if isinstance(record, Channel):
-                    channels[record.id] = record
-                    continue
-                if not isinstance(record, Message) or record.channel_id not in channels:
-                    continue
-                topic = channels[record.channel_id].topic
-                if topic == TOPIC_REQUEST:
-                    if current is not None:
-                        yield current
-                    current = RecordedPlan(_request(path, record.data), record.log_time)
-                elif topic == TOPIC_SERVICE_LOG:
-                    if current is not None:
-                        yield current
-                        current = None
-                    yield _log_line(path, record)
-                elif current is not None:
-                    _add(path, current, topic, record.data)
-        except RecordingError:
-            raise
+            record = next(records)
+        except StopIteration:
+            return
         except Exception as exc:
             # A crash leaves a partial last chunk (or summary), a power loss perhaps a tail of
-            # zeros: the records of the chunks before it are good. (mcap raises McapError,
-            # EOFError or struct.error on a cut file; a corrupt chunk fails in its
-            # decompressor, a corrupt string in UTF-8 decoding.)
+            # zeros: the records before it are good. (mcap raises McapError, EOFError or
+            # struct.error on a cut file; a corrupt chunk fails in its decompressor, a
+            # corrupt string in UTF-8 decoding, a corrupt length perhaps in allocating.)
             _log.warning(
                 "%s cannot be read beyond byte %d of %d (%s: %s); read up to there",
                 path,
@@ -196,8 +213,11 @@ def read_session(path: Path) -> Iterator[RecordedPlan | RecordedLogLine]:
                 type(exc).__name__,
                 exc,
             )
-    if current is not None:
-        yield current
+            if stopped is not None:
+                stopped.append(good)
+            return
+        good = f.tell()
+        yield record
 
 
 def _log_line(path: Path, record: Message) -> RecordedLogLine:
@@ -346,7 +366,8 @@ def verify(path: Path) -> int:
     session, or one without a single request)."""
     checked = skipped = failed = 0
     i = 0
-    for i, plan in enumerate(read_plans(path), start=1):
+    stopped: list[int] = []
+    for i, plan in enumerate(read_plans(path, stopped=stopped), start=1):
         _progress(i, "verifying")
         if plan.image is None:
             skipped += 1  # refused before its frame was decoded: nothing was planned
@@ -389,6 +410,11 @@ def verify(path: Path) -> int:
     print(
         f"{path}: {checked} plans verified, {failed} differ, {skipped} without a plan "
         "(refused requests)"
+        + (
+            f"; unreadable beyond byte {stopped[0]}, the plans after it unchecked"
+            if stopped
+            else ""
+        )
     )
     return 1 if failed else 0
 
@@ -579,7 +605,7 @@ def republish(
                     answered += 1
                     print(f"frame {req['frame_id']} of {camera}: {reply.status}")
                 except (QuadgraspError, TimeoutError) as exc:
-                    code = getattr(exc, "code", None)
+                    code = exc.code if isinstance(exc, ServiceError) else None
                     if code is not None and (plan.error or "").startswith(f"[{code}]"):
                         # The recorded answer was this error too: reproduced, not a failure.
                         answered += 1

@@ -237,6 +237,22 @@ def test_a_corrupt_tail_reads_to_the_last_good_chunk(
     plans = json.loads(captured.out)["plans"]
     assert 0 < plans < summary(RECORDINGS / "tray.mcap")["plans"]
     assert replay_main([str(bad), "--verify"]) == 0
+    assert "unreadable beyond byte" in capsys.readouterr().out  # the last line says so
+
+
+def test_a_failure_in_reading_a_record_is_no_end_of_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Only reading the file's bytes may end a session early: a bug in decoding a frame
+    was taken for a corrupt tail, and --verify passed having checked nothing."""
+    import service.replay as replay
+
+    def broken(msg: object) -> object:
+        raise AttributeError("a bug")
+
+    monkeypatch.setattr(replay, "_image", broken)
+    with pytest.raises(AttributeError, match="a bug"):
+        verify(RECORDINGS / "tray.mcap")
 
 
 @pytest.mark.parametrize("keep", [4, 20, 100, -1000])

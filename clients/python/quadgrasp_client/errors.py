@@ -62,7 +62,8 @@ class BadRequest(ServiceError):
 
 
 class UnknownCamera(ServiceError):
-    """``unknown_camera``: no frame was ever received from that camera."""
+    """``unknown_camera``: no frame of that camera is kept (none was received, or the
+    service's frame store limits dropped them all)."""
 
     code = "unknown_camera"
 
