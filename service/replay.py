@@ -20,9 +20,8 @@ file, in order.
 Exit codes: 0 done (--verify: every plan the same; --republish: every query answered, with a
 plan or with the error recorded for it, the plans not compared); 1 --verify found a
 difference, or --republish had a query fail (no answer, or an error the recording does not
-have for it); 2 bad usage, a file that is no MCAP file or
-holds no recorded request, an OUT.rrd that cannot be written, a service that cannot be
-reached.
+have for it); 2 bad usage, a file that is no MCAP file or holds no recorded request, an
+OUT.rrd that cannot be written, a service that cannot be reached.
 """
 
 from __future__ import annotations
