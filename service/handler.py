@@ -165,6 +165,7 @@ def execute_plan(
                 compressed=(frame.info.encoding, frame.data)
                 if frame.info.encoding in ("png", "jpeg")
                 else None,
+                query_image=req.image is not None,
             )
         )
     t1 = time.perf_counter()

@@ -572,14 +572,28 @@ def republish(
                     skipped += 1
                     continue
                 camera = str(req["camera"])
-                if camera not in publishers:
-                    publishers[camera] = CameraPublisher(
-                        camera, cell=cell, connect=connect, tls=tls, credentials=credentials
-                    )
-                publishers[camera].publish(
-                    plan.image, frame_id=int(req["frame_id"]), stamp_ns=int(req["stamp_ns"])
-                )
                 try:
+                    if req.get("query_image"):
+                        # The query carried its image: so does the replayed one (publishing it
+                        # would put it among the live camera's frames).
+                        own = client.plan(
+                            camera,
+                            image=plan.image,
+                            frame_id=int(req["frame_id"]),
+                            part=PartSelector.from_obj(req.get("part")),
+                            gripper=_sent_gripper(req),
+                            config=req["config"],
+                        )
+                        answered += 1
+                        print(f"frame {req['frame_id']} of {camera} (in the query): {own.status}")
+                        continue
+                    if camera not in publishers:
+                        publishers[camera] = CameraPublisher(
+                            camera, cell=cell, connect=connect, tls=tls, credentials=credentials
+                        )
+                    publishers[camera].publish(
+                        plan.image, frame_id=int(req["frame_id"]), stamp_ns=int(req["stamp_ns"])
+                    )
                     # Plan on the published frame by id (the service may see it a moment later).
                     reply = None
                     for _ in range(100):

@@ -52,6 +52,8 @@ class PlanContext:
     gripper_mm: dict[str, float] = field(default_factory=dict)
     # The camera's table mapping (TableMapping.to_dict()), None when uncalibrated.
     calibration: dict[str, Any] | None = None
+    # The query carried this frame itself (request.image), not a camera's stored frame.
+    query_image: bool = False
 
     @staticmethod
     def without_frame(

@@ -185,6 +185,11 @@ JSON_SCHEMAS: dict[str, dict[str, Any]] = {
                 "frame_id": {"type": "integer", "description": "The camera's frame number."},
                 "stamp_ns": {"type": "integer", "description": "Capture time, ns since the epoch."},
                 "sequence": {"type": "integer", "description": "The plan's sequence number."},
+                "query_image": {
+                    "type": "boolean",
+                    "description": "The query carried its frame itself (request.image), not "
+                    "a camera's stored frame.",
+                },
                 "gripper": _object(
                     {
                         "max_opening_px": _NUM,
@@ -900,6 +905,7 @@ class McapWriter:
             "service_id": ctx.service_id,
             "sequence": ctx.sequence,
             "image": image,
+            "query_image": ctx.query_image,
             "gripper": {fl.name: getattr(ctx.gripper, fl.name) for fl in fields(ctx.gripper)},
             "config": ctx.config.to_dict(),
             "part": ctx.part,

@@ -152,6 +152,34 @@ def test_republish_to_a_live_service(service: ServiceProcess, tmp_path: Path) ->
     assert want in out.stdout
 
 
+def test_a_query_with_its_own_image_is_republished_with_it(tmp_path: Path) -> None:
+    """A query that carried its image was republished as a frame published to the camera
+    (among the live camera's frames) and a query for it by id."""
+    from quadgrasp_client import GraspClient
+
+    mcap = tmp_path / "own.mcap"
+    svc = start_service_in(tmp_path, "--mcap", str(mcap), service_id="svc-rec")
+    try:
+        with GraspClient(connect=[svc.endpoint], timeout_s=10) as client:
+            client.wait_for_service()
+            image = np.ascontiguousarray(demo_scene("hexagon").image)
+            assert client.plan("bench9", image=image, frame_id=7).status == "ok"
+    finally:
+        assert svc.stop() == 0, svc.log()
+    (plan,) = read_plans(mcap)
+    assert plan.request["query_image"] is True
+    live = start_service_in(tmp_path, service_id="svc-live")
+    try:
+        out = _republish(mcap, live.endpoint)
+        with GraspClient(connect=[live.endpoint], timeout_s=10) as client:
+            health = client.health()
+    finally:
+        assert live.stop() == 0, live.log()
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "frame 7 of bench9 (in the query): ok" in out.stdout
+    assert health["frames_received"] == 0  # nothing was published to the live cell
+
+
 def _foreign_mcap(path: Path, *, topic: str = "/other", data: bytes = b"{}") -> Path:
     """A valid MCAP file another tool wrote (by default, no quadgrasp topic in it)."""
     from mcap.writer import Writer
