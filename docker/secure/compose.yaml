@@ -9,11 +9,21 @@ x-quadgrasp-build: &quadgrasp-build
   context: ../..
   dockerfile: docker/Dockerfile
 
+# Docker keeps a container's output forever by default (json-file, no rotation); the service
+# logs a line per plan, so a cell left running for months would fill the disk: each
+# container keeps its newest 5 x 10 MB.
+x-logging: &logging
+  driver: json-file
+  options:
+    max-size: "10m"
+    max-file: "5"
+
 services:
   zenohd:
     image: eclipse/zenoh:1.10.0
     init: true
     restart: unless-stopped
+    logging: *logging
     command: ["-c", "/etc/zenoh/zenohd.json5"]
     volumes:
       - ./zenohd.json5:/etc/zenoh/zenohd.json5:ro
@@ -25,6 +35,7 @@ services:
     build: *quadgrasp-build
     image: quadgrasp:dev
     restart: unless-stopped
+    logging: *logging
     depends_on:
       - zenohd
     command: ["--config", "/etc/quadgrasp/service.toml"]
@@ -44,6 +55,7 @@ services:
     build: *quadgrasp-build
     image: quadgrasp:dev
     restart: unless-stopped
+    logging: *logging
     depends_on:
       - zenohd
     command: ["--config", "/etc/quadgrasp/service.toml"]
@@ -63,6 +75,7 @@ services:
     build: *quadgrasp-build
     image: quadgrasp:dev
     restart: unless-stopped
+    logging: *logging
     depends_on:
       - zenohd
     entrypoint: ["grasp-client"]

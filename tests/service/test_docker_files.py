@@ -346,6 +346,19 @@ def secure_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp
 
 
+@pytest.mark.parametrize("folder", [DOCKER, SECURE], ids=["compose", "secure"])
+def test_every_container_keeps_a_bounded_log(folder: Path) -> None:
+    """Docker's default json-file log never rotates; a service logging a line per plan, left
+    running for months, would fill the disk."""
+    for name, svc in compose(folder)["services"].items():
+        logging = svc.get("logging")
+        assert logging is not None, name
+        assert logging["driver"] == "json-file", name
+        options = logging["options"]
+        assert options["max-size"].endswith("m"), name
+        assert 1 <= int(options["max-file"]) <= 10, name
+
+
 def test_secure_compose_services() -> None:
     """The router, two replicas and a camera; certificates only from ./certs, read-only."""
     services = compose(SECURE)["services"]
