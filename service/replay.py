@@ -573,6 +573,7 @@ def republish(
                     continue
                 camera = str(req["camera"])
                 try:
+                    part, gripper = PartSelector.from_obj(req.get("part")), _sent_gripper(req)
                     if req.get("query_image"):
                         # The query carried its image: so does the replayed one (publishing it
                         # would put it among the live camera's frames).
@@ -580,8 +581,8 @@ def republish(
                             camera,
                             image=plan.image,
                             frame_id=int(req["frame_id"]),
-                            part=PartSelector.from_obj(req.get("part")),
-                            gripper=_sent_gripper(req),
+                            part=part,
+                            gripper=gripper,
                             config=req["config"],
                         )
                         answered += 1
@@ -601,8 +602,8 @@ def republish(
                             reply = client.plan(
                                 camera,
                                 frame_id=int(req["frame_id"]),
-                                part=PartSelector.from_obj(req.get("part")),
-                                gripper=_sent_gripper(req),
+                                part=part,
+                                gripper=gripper,
                                 config=req["config"],
                             )
                             break

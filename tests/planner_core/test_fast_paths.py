@@ -82,18 +82,18 @@ def test_sample_nearest_matches_numpy_on_every_path() -> None:
     assert got.tolist() == [[7, 0]]
 
 
-@pytest.mark.parametrize("seed", range(6))
-def test_level_plan_is_expand_and_midline_sampling(seed: int) -> None:
-    rng = np.random.default_rng(seed)
-    shape = (int(rng.integers(40, 160)), int(rng.integers(40, 160)))
-    boundary = encode_part(_blobs(seed, shape))
+def _check_level_plan(mask: np.ndarray, max_level: int) -> Root:
+    """Assert that level_plan of ``mask``'s boundary is expand + midline_sampling, level by
+    level (first contacts, window counts, windows); the quadtree root it used."""
+    shape = mask.shape
+    boundary = encode_part(mask)
     ys, xs = np.nonzero(boundary.encoded)
     root = Root.around((int(xs.min()), int(ys.min()), int(np.ptp(xs)) + 1, int(np.ptp(ys)) + 1))
     table = summed_area(((boundary.encoded != 0) & (boundary.encoded != 255)).astype(np.float32))
-    plan = level_plan(boundary.xs, boundary.ys, root=root, shape=shape, max_level=6)
+    plan = level_plan(boundary.xs, boundary.ys, root=root, shape=shape, max_level=max_level)
     seen = np.zeros(shape, bool)
     windows: Windows | None = None
-    for level in range(1, 7):
+    for level in range(1, max_level + 1):
         windows = expand(windows, root=root, count_table=table, shape=shape)
         samples = midline_samples(boundary.encoded, windows, seen)
         got = plan.order[plan.starts[level] : plan.starts[level + 1]]
@@ -103,30 +103,24 @@ def test_level_plan_is_expand_and_midline_sampling(seed: int) -> None:
         again = Windows.of_cells(level, plan.cells(level), root=root, shape=shape)
         for name in ("ix", "iy", "x0", "y0", "x1", "y1"):
             np.testing.assert_array_equal(getattr(again, name), getattr(windows, name))
+    return root
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_level_plan_is_expand_and_midline_sampling(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    shape = (int(rng.integers(40, 160)), int(rng.integers(40, 160)))
+    _check_level_plan(_blobs(seed, shape), max_level=6)
 
 
 def test_level_plan_of_a_long_thin_part_whose_root_overhangs_the_crop() -> None:
     # The root window is square: across a long thin part it reaches past the crop, whose cells
     # there are clipped away (they have no midline).
-    shape = (24, 150)
-    mask = np.zeros(shape, np.uint8)
+    mask = np.zeros((24, 150), np.uint8)
     cv2.ellipse(mask, (75, 12), (70, 7), 3.0, 0, 360, 1, -1)
-    boundary = encode_part(mask)
-    ys, xs = np.nonzero(boundary.encoded)
-    root = Root.around((int(xs.min()), int(ys.min()), int(np.ptp(xs)) + 1, int(np.ptp(ys)) + 1))
+    root = _check_level_plan(mask, max_level=7)
     assert root.y < 0
-    assert root.y + root.side > shape[0]
-    table = summed_area(((boundary.encoded != 0) & (boundary.encoded != 255)).astype(np.float32))
-    plan = level_plan(boundary.xs, boundary.ys, root=root, shape=shape, max_level=7)
-    seen = np.zeros(shape, bool)
-    windows: Windows | None = None
-    for level in range(1, 8):
-        windows = expand(windows, root=root, count_table=table, shape=shape)
-        samples = midline_samples(boundary.encoded, windows, seen)
-        got = plan.order[plan.starts[level] : plan.starts[level + 1]]
-        np.testing.assert_array_equal(boundary.xs[got], samples.x)
-        np.testing.assert_array_equal(boundary.ys[got], samples.y)
-        assert plan.window_counts(level, level) == [len(windows)]
+    assert root.y + root.side > mask.shape[0]
 
 
 _PRUNING_CONFIGS = {
