@@ -9,10 +9,10 @@ latest frame, and checks every reply:
 
 - ``mismatched``: a reply for another request (the client's request_id check), or for
   another frame than asked (``frame_id`` differs; for "latest", a frame older than the one
-  this client last got, or newer than any published), or whose plan differs from the plan
-  of the frame it names (the reply was computed on other pixels; the reference plans are
-  the service's own, asked for with each scene in the query at the start of the phase, and
-  the JSON says whether they equal this process's planner's);
+  this client last got, or newer than any the camera began to publish), or whose plan
+  differs from the plan of the frame it names (the reply was computed on other pixels; the
+  reference plans are the service's own, asked for with each scene in the query at the
+  start of the phase, and the JSON says whether they equal this process's planner's);
 - ``lost``: no reply within the query timeout (``GraspTimeout``);
 - ``busy``: ``Busy`` replies, retried by the client after a short back-off (counted apart,
   not lost); ``error``: other error replies, by code.
@@ -143,7 +143,10 @@ class Camera:
         self._scene = scene
         self._lock = threading.Lock()
         self._sent: list[tuple[int, float]] = []  # (frame_id, monotonic time), recent only
-        self.latest = -1
+        self.latest = -1  # the newest frame published (publish() returned)
+        # The newest frame whose publishing began: the service can have it, and answer with
+        # it, before publish() returns and this thread gets the GIL back to note it.
+        self.sending = -1
         self.published = 0
         self.late = 0  # frames sent more than one period late
         self._stop = threading.Event()
@@ -170,6 +173,7 @@ class Camera:
                         self._stop.wait(due - now)
                     elif now - due > 1 / FPS:
                         self.late += 1
+                    self.sending = k
                     info = cam.publish(self._scene.images[k % len(self._scene)], frame_id=k)
                     with self._lock:
                         self._sent.append((info.frame_id, time.monotonic()))
@@ -211,7 +215,7 @@ def one_query(
         t.mismatch("frame_id", f"asked frame {asked}, got {reply.frame_id}")
         return
     if asked is None:
-        newest = camera.latest
+        newest = camera.sending
         if not last_latest[0] <= reply.frame_id <= newest:
             t.mismatch(
                 "latest",
