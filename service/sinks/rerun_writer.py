@@ -19,8 +19,12 @@ MCAP overlays.
 Timelines: ``frame`` (the camera's frame id), ``query`` (the plan's sequence number),
 ``level`` (the quadtree level, to scrub level by level) and ``stamp`` (capture time).
 
-The layout (:func:`blueprint`) has one set of image views per camera; it is sent again
-whenever a camera is seen for the first time.
+The layout (:func:`blueprint`) has one set of image views per camera, for the first
+:data:`MAX_LAYOUT_CAMERAS` cameras seen; it is sent again whenever one of them is seen for the
+first time. Later cameras are recorded all the same (the viewer's entity tree has them, and a
+view of one is a drag away); their views are left out because the whole layout is sent again
+for each new camera: a client naming each query's own image afresh would otherwise make every
+plan send a larger layout.
 
 One long-lived RecordingStream per writer (each keeps threads and memory for the life of the
 process); the file is rotated by size with ``save(new_path)``.
@@ -45,6 +49,9 @@ from service.sinks.files import drop_oldest, rotated_path
 
 _log = logging.getLogger("service.sinks.rerun")
 APPLICATION_ID = "quadgrasp"
+MAX_LAYOUT_CAMERAS = 16
+"""Cameras that get views in the layout (the first seen); beyond a grid of 16 views of three
+tabs each a layout is of little use, and it is sent whole for each new camera."""
 
 
 def camera_root(camera: str) -> str:
@@ -161,8 +168,9 @@ class RerunWriter:
         # must clear (the viewer shows an entity's latest value, an older plan's windows
         # included).
         self._drawn: dict[str, set[str]] = {}
-        # The cameras seen so far, in order: the layout has views for each.
+        # The first MAX_LAYOUT_CAMERAS cameras seen, in order: the layout has views for each.
         self._cameras: list[str] = []
+        self._left_out: str | None = None  # the first camera without views, once there is one
         self._rec = rr.RecordingStream(APPLICATION_ID)
         if connect_url is not None:
             self._rec.connect_grpc(connect_url, default_blueprint=blueprint())
@@ -226,8 +234,17 @@ class RerunWriter:
         if image is None:
             return
         if ctx.camera not in self._cameras:
-            self._cameras.append(ctx.camera)
-            rec.send_blueprint(blueprint(self._cameras))
+            if len(self._cameras) < MAX_LAYOUT_CAMERAS:
+                self._cameras.append(ctx.camera)
+                rec.send_blueprint(blueprint(self._cameras))
+            elif self._left_out is None:
+                self._left_out = ctx.camera
+                _log.warning(
+                    "camera %r and later new cameras get no views in the Rerun layout (it "
+                    "has %d); they are recorded under camera/<name>/ all the same",
+                    ctx.camera,
+                    MAX_LAYOUT_CAMERAS,
+                )
         root = camera_root(ctx.camera)
         rec.log(
             f"{root}/image",

@@ -6,6 +6,7 @@ import collections
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,7 @@ import pytest
 from planner_core import Gripper, PlannerConfig, Reason, plan_grasp
 from planner_core.scenes import demo_scene
 from service.sinks.base import PlanBundle, PlanContext, PlanRecorder
-from service.sinks.rerun_writer import RerunWriter
+from service.sinks.rerun_writer import MAX_LAYOUT_CAMERAS, RerunWriter
 from tests.conftest import mcap_topic_counts, rrd_rows
 
 rerun_chunk = pytest.importorskip("rerun.chunk")
@@ -341,3 +342,28 @@ def test_each_camera_has_its_own_entities_and_views(tmp_path: Path) -> None:
     # The side camera's plan of a deeper level does not clear the top camera's levels.
     assert rows["/camera/top/windows/level_1"] == 2
     assert _view_origins(path) == ["/camera/side"] * 3 + ["/camera/top"] * 3
+
+
+def test_the_layout_stops_growing_after_max_layout_cameras(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    # The layout is sent whole for each new camera: a client naming every query's image
+    # afresh made each plan send a larger one, without bound. The first MAX_LAYOUT_CAMERAS
+    # cameras have views; later ones are recorded all the same, and a warning says so once.
+    path = tmp_path / "many.rrd"
+    writer = RerunWriter(path)
+    bundle = _bundle("square", 0)
+    cameras = [f"c{i:02d}" for i in range(MAX_LAYOUT_CAMERAS + 3)]
+    with caplog.at_level("WARNING", logger="service.sinks.rerun"):
+        for i, camera in enumerate(cameras):
+            ctx = replace(bundle.context, camera=camera, frame_id=i, sequence=i)
+            writer.write(replace(bundle, context=ctx))
+    writer.close()
+    rows = rrd_rows(path)
+    assert all(rows[f"/camera/{c}/image"] == 1 for c in cameras)
+    assert _view_origins(path) == sorted(
+        f"/camera/{c}" for c in cameras[:MAX_LAYOUT_CAMERAS] for _ in range(3)
+    )
+    warnings = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert len(warnings) == 1
+    assert repr(cameras[MAX_LAYOUT_CAMERAS]) in warnings[0]
