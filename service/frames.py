@@ -47,6 +47,7 @@ class FrameStore:
         self._arrivals: OrderedDict[tuple[str, int], int] = OrderedDict()
         self.bytes = 0  # payload bytes kept
         self.received = 0
+        self.cameras_forgotten = 0  # cameras dropped to the limits (their frames with them)
 
     def _forget(self, camera: str, frame_id: int) -> None:
         """Drop one kept frame from the arrival order and the byte count (the lock held)."""
@@ -69,6 +70,7 @@ class FrameStore:
                 gone, old = self._cameras.popitem(last=False)
                 for old_id in old:
                     self._forget(gone, old_id)
+                self.cameras_forgotten += 1
             while self._max_bytes is not None and self.bytes > self._max_bytes:
                 (cam, old_id), _ = next(iter(self._arrivals.items()))
                 if (cam, old_id) == (camera, frame_id):
@@ -78,6 +80,7 @@ class FrameStore:
                 del kept[old_id]
                 if not kept:
                     del self._cameras[cam]
+                    self.cameras_forgotten += 1
             self.received += 1
 
     def get(self, camera: str, frame_id: int | None) -> StoredFrame:
@@ -88,7 +91,13 @@ class FrameStore:
         with self._lock:
             frames = self._cameras.get(camera)
             if not frames:
-                raise RequestError("unknown_camera", f"no frame received from camera {camera!r}")
+                raise RequestError(
+                    "unknown_camera",
+                    f"no frame kept for camera {camera!r}: none received, or all gone to the "
+                    f"store's limits ({self._max_cameras} cameras, the least recently heard "
+                    f"from first; max_frame_store_bytes; {self.cameras_forgotten} cameras "
+                    "forgotten so far)",
+                )
             if frame_id is None:
                 return next(reversed(frames.values()))
             frame = frames.get(frame_id)

@@ -88,9 +88,13 @@ def _die_with_parent() -> None:
 
 def _init_planner() -> None:
     """In each planner process: one OpenCV thread (the processes are the parallelism); Ctrl-C
-    is for the service, which stops the planners itself; and no outliving the service."""
+    and SIGTERM are for the service, which stops the planners itself (after their jobs in
+    flight); and no outliving the service."""
     cv2.setNumThreads(1)
+    # A terminal's Ctrl-C, and systemd's SIGTERM on stop (KillMode=control-group), reach the
+    # whole process group: a planner that died of it failed its jobs, and was restarted.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     # The service's pid as multiprocessing knows it (not getppid(): a planner that finishes
     # starting after the service died would already see its new parent there).
     owner = mp.parent_process()
@@ -374,6 +378,7 @@ class PlannerPool:
         self._cond = threading.Condition()
         self._closed = False
         self._planners = [_Planner(i, depth) for i in range(processes)]
+        self.deaths = 0  # planner processes that died while the pool was open
         # One reader per planner: a replacement's reader takes the place of the dead one's.
         self._readers: dict[int, threading.Thread] = {}
         # Started by this (the service's main) thread: the parent-death signal follows the
@@ -389,6 +394,13 @@ class PlannerPool:
         self._restarts: queue.Queue[_Planner | None] = queue.Queue()
         self._keeper = threading.Thread(target=self._keep, name="planner-keeper", daemon=True)
         self._keeper.start()
+
+    def stats(self) -> dict[str, int]:
+        """For the health reply: processes configured, running now, and deaths so far (each
+        replaced by a new process)."""
+        with self._cond:
+            running = sum(p.alive for p in self._planners)
+            return {"processes": self.processes, "running": running, "deaths": self.deaths}
 
     @property
     def capacity(self) -> int:
@@ -538,6 +550,8 @@ class PlannerPool:
             planner.pending.clear()
             planner.free = list(range(self.depth))
             closed = self._closed
+            if not closed:
+                self.deaths += 1
         for pending in lost:
             pending.settle(PlanOutcome(None, ("internal", "the planner process died; retry")))
         if not closed:

@@ -33,6 +33,14 @@ from service.sinks.open import open_sinks
 
 _log = logging.getLogger("service.server")
 
+DRAIN_S = 1.0
+"""How long a stopping instance still plans the queries it has queued: well within the
+clients' ``GONE_GRACE_S`` (2 s) after its token goes, so that they get these answers. Those
+still queued then are answered ``busy``, and the clients ask another instance."""
+STOP_TIMEOUT_S = 30.0
+"""How long stop() waits for the plans under way before it closes the session under them."""
+STOPPING_MESSAGE = "the service instance is stopping; ask another instance"
+
 
 def _request_id_of(payload: bytes | None) -> str | None:
     """The request_id of a request, if it is readable at all (for error results)."""
@@ -116,6 +124,8 @@ class GraspService:
         self.planners: PlannerPool | None = None
         self._sequence = itertools.count()
         self._workers = config.workers
+        # Set by stop(): queries still queued after then are answered ``busy``, not planned.
+        self._drain_until: float | None = None
 
     # -- lifecycle -------------------------------------------------------------------------
 
@@ -177,17 +187,41 @@ class GraspService:
         )
 
     def stop(self) -> None:
-        """Withdraw the token, stop taking queries, finish the queued ones, close."""
+        """Withdraw the token, stop taking queries, answer the queued ones for up to
+        :data:`DRAIN_S` and the rest ``busy`` (their clients ask another instance at once),
+        finish the plans under way, close."""
         if self._session is None:
             return
+        # A client gives a query up GONE_GRACE_S (2 s) after the token of its instance goes.
+        # Planning a deep queue took longer than that: answers computed, counted served and
+        # recorded, with nobody waiting for them any more.
+        self._drain_until = time.monotonic() + DRAIN_S
         self._token.undeclare()
         for entity in reversed(self._declared):
             try:
                 entity.undeclare()
             except zenoh.ZError:
                 _log.debug("undeclare failed", exc_info=True)
+        dispatcher, workers = self._threads[0], self._threads[1:]
+        # The dispatcher ends with the queryable (it queues what Zenoh still held); the
+        # workers plan what is queued until DRAIN_S is up, and the rest is answered busy here
+        # rather than when a worker next comes free (a long plan would make that too late).
+        dispatcher.join(timeout=max(self._drain_until - time.monotonic(), 0.0))
+        for t in workers:
+            t.join(timeout=max(self._drain_until - time.monotonic(), 0.0))
+        self._refuse_queued()
+        deadline = time.monotonic() + STOP_TIMEOUT_S
         for t in self._threads:
-            t.join(timeout=10.0)
+            t.join(timeout=max(deadline - time.monotonic(), 0.0))
+        running = [t.name for t in self._threads if t.is_alive()]
+        if running:
+            _log.error(
+                "%d plan threads still running %.0f s after stop (%s): closing under them; "
+                "their queries get no reply",
+                len(running),
+                STOP_TIMEOUT_S,
+                ", ".join(running),
+            )
         self._results.undeclare()
         self._session.close()
         self._session = None
@@ -197,6 +231,21 @@ class GraspService:
             self.config.service_id,
             " ".join(f"{k}={v}" for k, v in self.counters.snapshot().items()),
         )
+
+    def _refuse_queued(self) -> None:
+        """Answer every query still queued ``busy`` (the workers' stop markers stay queued)."""
+        markers = 0
+        while True:
+            try:
+                job = self._jobs.get_nowait()
+            except queue.Empty:
+                break
+            if job is None:
+                markers += 1
+            else:
+                self._reply_error(job, "busy", STOPPING_MESSAGE)
+        for _ in range(markers):
+            self._jobs.put(None)
 
     def _close_pool_and_sinks(self) -> None:
         """Stop the planner processes (after their jobs in flight) and the recording."""
@@ -240,6 +289,8 @@ class GraspService:
             "frames_kept_bytes": self.store.bytes,
             **self.counters.snapshot(),
             "queued": self._jobs.qsize(),
+            "cameras_forgotten": self.store.cameras_forgotten,
+            "planners": None if self.planners is None else self.planners.stats(),
             "recording": None if self.sinks is None else self.sinks.stats(),
             "config": self.config.to_dict(),
         }
@@ -276,6 +327,10 @@ class GraspService:
     def _work(self) -> None:
         """Plan queued queries until told to stop."""
         while (job := self._jobs.get()) is not None:
+            drain_until = self._drain_until
+            if drain_until is not None and time.monotonic() >= drain_until:
+                self._reply_error(job, "busy", STOPPING_MESSAGE)
+                continue
             sequence = next(self._sequence)
             try:
                 reply, body = self._plan(job, sequence)
@@ -319,10 +374,14 @@ class GraspService:
 
     def _reply_ok(self, job: _Job, reply: bytes, body: dict[str, Any]) -> None:
         """Send a plan reply and publish it for monitors."""
-        with job.query as query:
-            query.reply(self.keys.plan(self.config.service_id), reply)
+        try:
+            with job.query as query:
+                query.reply(self.keys.plan(self.config.service_id), reply)
+        except zenoh.ZError as exc:  # the session closed under a plan that outlived stop()
+            _log.warning("plan reply not sent: %s", exc)
+            return
         self.counters.served()
-        self._results.put(reply)
+        self._publish_result(reply)
         grasp = body.get("grasp")
         _log.info(
             "plan ok request_id=%s camera=%s frame_id=%s status=%s cost=%s ms=%.2f",
@@ -336,10 +395,14 @@ class GraspService:
 
     def _reply_error(self, job: _Job, code: str, message: str) -> None:
         """Send an error reply (and publish it for monitors)."""
-        with job.query as query:
-            query.reply_err(error_payload(code, message))
+        try:
+            with job.query as query:
+                query.reply_err(error_payload(code, message))
+        except zenoh.ZError as exc:  # as in _reply_ok
+            _log.warning("error reply (%s) not sent: %s", code, exc)
+            return
         self.counters.error(code)
-        self._results.put(
+        self._publish_result(
             json.dumps(
                 {
                     "v": PROTOCOL_VERSION,
@@ -350,3 +413,10 @@ class GraspService:
             )
         )
         _log.info("plan error code=%s message=%s", code, message[:200])
+
+    def _publish_result(self, payload: bytes | str) -> None:
+        """Put a copy of a reply on the result key, for monitors."""
+        try:
+            self._results.put(payload)
+        except zenoh.ZError as exc:  # as in _reply_ok
+            _log.warning("result not published: %s", exc)

@@ -141,15 +141,34 @@ class BundleSink(Protocol):
         """Write what is queued and close the writers."""
 
 
-def write_all(writers: list[Writer], bundle: PlanBundle) -> int:
-    """Give a bundle to every writer; the number that failed (each logged, never raised)."""
+def write_all(
+    writers: list[Writer], bundle: PlanBundle, *, failing: dict[int, int] | None = None
+) -> int:
+    """Give a bundle to every writer; the number that failed (logged, never raised).
+
+    ``failing`` (writer index -> plans failed in a row), kept by the caller across calls,
+    logs a run of failures once, with its traceback, and says when the writer writes again:
+    a full disk used to log two tracebacks for every plan.
+    """
     failed = 0
-    for writer in writers:
+    streaks = {} if failing is None else failing
+    for i, writer in enumerate(writers):
+        name = type(writer).__name__
         try:
             writer.write(bundle)
         except Exception:
             failed += 1
-            _log.warning("sink %s failed; planning goes on", type(writer).__name__, exc_info=True)
+            streaks[i] = streaks.get(i, 0) + 1
+            if streaks[i] == 1:
+                _log.warning(
+                    "sink %s failed; planning goes on (further failures in a row are counted, "
+                    "not logged)",
+                    name,
+                    exc_info=True,
+                )
+            continue
+        if streaks.pop(i, 0):
+            _log.warning("sink %s writes again", name)
     return failed
 
 

@@ -76,6 +76,7 @@ thread, see :mod:`service.sinks.process`) calls :meth:`McapWriter.write` and
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import time
@@ -751,10 +752,11 @@ class McapWriter:
         try:
             writer = _Mcap(stream, chunk_size=self.chunk_size, compression=self.compression)
             writer.start(profile="", library=LIBRARY)
+            stream.flush()
         except Exception:
-            stream.close()
+            with contextlib.suppress(OSError):  # the flush of a full disk fails again
+                stream.close()
             raise
-        stream.flush()
         self.paths.append(path)
         self._file = _File(path, stream, writer, self._clock())
         drop_oldest(self.paths, keep=self.keep_files)
@@ -824,6 +826,20 @@ class McapWriter:
             self._open()
         f = self._file
         assert f is not None
+        try:
+            self._write(f, bundle)
+        except OSError:
+            # A failed write (a full disk) tears the file there: readers stop at its last
+            # whole chunk, and every plan appended after the tear was lost to them, though the
+            # footer counted it. The file is left as a crash would leave it, and the next plan
+            # starts the next file.
+            self._file = None
+            with contextlib.suppress(OSError):
+                f.stream.close()
+            raise
+
+    def _write(self, f: _File, bundle: PlanBundle) -> None:
+        """Write one bundle to the open file ``f`` (rotating after it when due)."""
         ctx = bundle.context
         # One wall-clock capture for the bundle; never older than the previous bundle's.
         self._next_ns = max(time.time_ns(), self._next_ns)

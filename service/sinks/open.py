@@ -5,6 +5,7 @@ from __future__ import annotations
 import glob
 import logging
 import re
+import tempfile
 import time
 from pathlib import Path
 
@@ -84,14 +85,43 @@ def keep_previous(path: Path, *, default_suffix: str = "") -> list[Path]:
     return moved
 
 
+def check_writable(path: Path) -> None:
+    """Make a recording's folder if need be, and check that a file can be made in it.
+
+    The writers open their files in the recorder process, once the service is up, where a
+    failure only logs a warning: a service told to record to a folder it cannot write to
+    served for months without recording anything.
+
+    Raises
+    ------
+    OSError
+        Naming ``path`` and why (read-only file system, permission denied, ...).
+    """
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"):
+            pass
+    except OSError as exc:
+        # The message alone (the cause keeps the errno): the service prints it on one line.
+        why = exc.strerror or str(exc)
+        if isinstance(exc, (FileExistsError, NotADirectoryError)):
+            why = "a file in its path is not a folder"
+        raise OSError(f"cannot record to {path}: {why}") from exc
+
+
 def open_sinks(config: ServiceConfig) -> ProcessSinkHub | None:
     """A recorder process over the configured writers; None if none is configured. A
-    recording a previous run left at a configured path is kept (:func:`keep_previous`)."""
+    recording a previous run left at a configured path is kept (:func:`keep_previous`).
+
+    Raises OSError when a recording file's folder cannot be written to (:func:`check_writable`).
+    """
     specs = writer_specs(config)
     if not specs:
         return None
     if config.rrd is not None:
+        check_writable(Path(config.rrd))
         keep_previous(Path(config.rrd))
     if config.mcap is not None:
+        check_writable(Path(config.mcap))
         keep_previous(Path(config.mcap), default_suffix=MCAP_SUFFIX)
     return ProcessSinkHub(specs, queue_depth=config.record_queue_depth)

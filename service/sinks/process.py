@@ -77,8 +77,11 @@ def _read_exactly(fd: int, n: int) -> bytes | None:
 def _child(specs: list[WriterSpec], pipe: Any, written: Any, failures: Any) -> None:
     """The recorder process: build the writers, write bundles until told to stop (or until
     the service is gone)."""
-    # Ctrl-C in a terminal reaches the whole process group; the parent drains and stops us.
+    # Ctrl-C in a terminal, and systemd's SIGTERM on stop (KillMode=control-group), reach the
+    # whole process group; the parent drains and stops us (killed by SIGTERM, the recorder
+    # left its files without their footers).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     # Recording must not slow the answers: on a busy machine the planners get the CPU first,
     # and the recorder catches up when there is time (or its bounded backlog drops, counted).
     # SCHED_IDLE runs it only on a core nothing else wants (nice 10 still took ~10% of the
@@ -102,6 +105,7 @@ def _child(specs: list[WriterSpec], pipe: Any, written: Any, failures: Any) -> N
     owner = mp.parent_process()
     parent = owner.pid if owner is not None and owner.pid is not None else os.getppid()
     fd = pipe.fileno()
+    failing: dict[int, int] = {}
     while True:
         ready, _, _ = select.select([fd], [], [], _PARENT_CHECK_S)
         if not ready:
@@ -126,7 +130,7 @@ def _child(specs: list[WriterSpec], pipe: Any, written: Any, failures: Any) -> N
             _log.warning("a recorded plan could not be unpickled; skipped", exc_info=True)
             failed = len(writers)
         else:
-            failed = write_all(writers, bundle)
+            failed = write_all(writers, bundle, failing=failing)
         with failures.get_lock():
             failures.value += failed
         with written.get_lock():

@@ -211,7 +211,9 @@ class RerunWriter:
         rec.reset_time()
         rec.set_time("frame", sequence=ctx.frame_id)
         rec.set_time("query", sequence=ctx.sequence)
-        rec.set_time("stamp", timestamp=ctx.stamp_ns * 1e-9)
+        # As nanoseconds: float seconds round a stamp of today to ~0.2 us, and overflowed
+        # converting back for a stamp near 2**63 (which the protocol allows).
+        rec.set_time("stamp", timestamp=np.datetime64(ctx.stamp_ns, "ns"))
 
     def write(self, bundle: PlanBundle) -> None:
         """Log one plan."""

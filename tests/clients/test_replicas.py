@@ -15,7 +15,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from quadgrasp_client import AsyncGraspClient, GraspClient, GraspTimeout, QuadgraspError
+from quadgrasp_client import (
+    AsyncGraspClient,
+    Busy,
+    GraspClient,
+    GraspTimeout,
+    QuadgraspError,
+)
 from quadgrasp_client.protocol import Keys
 from quadgrasp_client.session import open_session
 
@@ -271,6 +277,55 @@ def test_a_service_stopping_gracefully_still_answers_its_queued_queries(tmp_path
     assert answered == ["ok"] * 3
 
 
+def test_a_stopping_service_answers_a_deep_queue_busy_in_time(tmp_path: Path) -> None:
+    """A queue that takes longer to plan than the clients wait after the token goes (2 s,
+    GONE_GRACE_S): its queries were planned, counted served and recorded, while their
+    clients had already given up on them (GraspTimeout). The service now plans what it has
+    queued for DRAIN_S and answers the rest ``busy`` at once: every query gets an answer,
+    and a client with another replica would ask that one."""
+    svc = start_service(
+        "--workers", "1", "--queue-depth", "32", service_id="svc-deep", log_path=tmp_path / "s.log"
+    )
+    heavy = _heavy_scene(12, 10)  # 120 parts: a plan of ~0.2-0.5 s
+    outcomes: list[str] = []
+    lock = threading.Lock()
+    try:
+        with GraspClient(connect=[svc.endpoint], timeout_s=120) as client:
+            client.wait_for_service()
+
+            def ask() -> None:
+                try:
+                    client.plan("c", image=heavy, config={"early_stop": False})
+                    outcome = "ok"
+                except Busy as exc:
+                    outcome = "busy: stopping" if "is stopping" in str(exc) else repr(exc)
+                except QuadgraspError as exc:
+                    outcome = repr(exc)
+                with lock:
+                    outcomes.append(outcome)
+
+            threads = [threading.Thread(target=ask) for _ in range(14)]
+            for t in threads:
+                t.start()
+            deadline = time.monotonic() + 60
+            # All received (one planning, 13 queued: a query still on its way when the service
+            # stops is ended by Zenoh without a reply).
+            while client.health("svc-deep")["queued"] < 13:
+                assert time.monotonic() < deadline, "the queries never queued up"
+                time.sleep(0.01)
+            svc.proc.send_signal(signal.SIGTERM)
+            for t in threads:
+                t.join(timeout=120)
+            code = svc.proc.wait(timeout=60)
+    finally:
+        svc.stop()
+    assert code == 0, svc.log()
+    counts = collections.Counter(outcomes)
+    assert set(counts) == {"ok", "busy: stopping"}, counts
+    assert counts["busy: stopping"] >= 8, counts
+    assert f"plans_served={counts['ok']} " in svc.log()
+
+
 def _wait_for(client: GraspClient | AsyncGraspClient, services: set[str]) -> None:
     """Until the client sees exactly these services alive."""
     deadline = time.monotonic() + 10
@@ -279,15 +334,22 @@ def _wait_for(client: GraspClient | AsyncGraspClient, services: set[str]) -> Non
         time.sleep(0.02)
 
 
-def _heavy_scene() -> np.ndarray:
-    """30 parts on a 1280x960 frame: a plan of ~0.1 s with early stopping off."""
+def _heavy_scene(columns: int = 6, rows: int = 5) -> np.ndarray:
+    """``columns x rows`` parts, 210 x 185 px apart; the default, 30 parts on a 1280x960
+    frame, is a plan of ~0.1 s with early stopping off."""
     shapes = ["u_shape", "l_shape", "brace", "hexagon", "washer", "square"]
     parts = [
-        make_part(s, center_xy=(110 + 210 * i, 110 + 185 * j), size_px=120, angle_rad=0.3 * i)
-        for i, s in enumerate(shapes)
-        for j in range(5)
+        make_part(
+            shapes[(i + j) % len(shapes)] if rows > 5 else shapes[i],
+            center_xy=(110 + 210 * i, 110 + 185 * j),
+            size_px=120,
+            angle_rad=0.3 * i,
+        )
+        for i in range(columns)
+        for j in range(rows)
     ]
-    return np.ascontiguousarray(render_scene(parts, size_hw=(960, 1280)).image)
+    size_hw = (960, 1280) if (columns, rows) == (6, 5) else (110 + 185 * rows, 110 + 210 * columns)
+    return np.ascontiguousarray(render_scene(parts, size_hw=size_hw).image)
 
 
 def test_a_slow_replica_gets_fewer_queries(tmp_path: Path) -> None:

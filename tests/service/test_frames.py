@@ -34,8 +34,11 @@ def test_the_oldest_frames_go_first_beyond_the_byte_budget() -> None:
     store.put("b", _frame(0, 1500))  # evicts a's 1 and 2
     assert _kept(store, "a", range(4)) == [3]
     assert store.bytes == 2500
+    assert store.cameras_forgotten == 0
     store.put("b", _frame(1, 1500))  # evicts a's 3: camera a is forgotten
-    with pytest.raises(RequestError, match="no frame received from camera 'a'"):
+    assert store.cameras_forgotten == 1
+    # The message says the camera may have been forgotten (it said "no frame received").
+    with pytest.raises(RequestError, match=r"camera 'a': none received, or all gone to the st"):
         store.get("a", None)
     assert store.bytes == 3000
     assert store.get("b", None).info.frame_id == 1
@@ -76,3 +79,13 @@ def test_the_service_config_bounds_the_store() -> None:
         ServiceConfig(max_frame_bytes=1 << 20, max_frame_store_bytes=1 << 19)
     with pytest.raises(ConfigError, match="max_frame_store_bytes"):
         ServiceConfig(max_frame_store_bytes=True)
+
+
+def test_cameras_beyond_the_limit_are_forgotten_and_counted() -> None:
+    store = FrameStore(2, max_cameras=2)
+    for camera in ("a", "b", "a", "c"):  # a was heard from after b: b goes
+        store.put(camera, _frame(0, 10))
+    assert store.cameras_forgotten == 1
+    with pytest.raises(RequestError, match=r"'b': none received, or .*1 cameras forgotten"):
+        store.get("b", None)
+    assert store.get("a", None).info.frame_id == 0

@@ -35,6 +35,7 @@ from planner_core.scenes import demo_scene, make_part, render_scene
 from service.sinks.base import PlanBundle, PlanContext, PlanRecorder
 from service.sinks.files import rotated_path
 from service.sinks.mcap_writer import JSON_SCHEMAS, McapWriter
+from tests.conftest import mcap_topic_counts
 
 STAMP = 1_700_000_000_000_000_000
 ROOT = Path(__file__).resolve().parents[2]
@@ -842,3 +843,63 @@ def test_file_cut_mid_chunk_recovers_the_chunks_before(tmp_path: Path) -> None:
         (m.channel_id, m.sequence, m.log_time) for m in before_last
     )
     assert len(got_cut.topics["/cam0/image"]) >= 3
+
+
+FULL_DISK_WRITER = textwrap.dedent(
+    """
+    import json, resource, signal, sys
+    sys.path.insert(0, {root!r})
+    sys.path.insert(0, {tests!r})
+    from test_mcap_writer import make_bundle
+    from service.sinks.mcap_writer import McapWriter
+
+    # A full disk, then room again: writes past RLIMIT_FSIZE fail with EFBIG (SIGXFSZ
+    # ignored), and raising the limit again frees the room.
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    bundles = [make_bundle(frame_id=i, size_hw=(240, 320)) for i in range(9)]
+    writer = McapWriter(sys.argv[1], chunk_size=64 * 1024)
+    failed = []
+    for i, b in enumerate(bundles):
+        if i == 3:  # room for a file's header, not for a plan
+            resource.setrlimit(resource.RLIMIT_FSIZE, (20_000, hard))
+        if i == 6:
+            resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+        try:
+            writer.write(b)
+        except OSError:
+            failed.append(i)
+    writer.close()
+    print(json.dumps({{"failed": failed, "paths": [str(p) for p in writer.paths]}}))
+    """
+)
+
+
+def test_a_full_disk_leaves_every_written_plan_readable(tmp_path: Path) -> None:
+    # After a failed write the writer went on appending to the torn file: readers stopped at
+    # the tear, and the plans written once the disk had room again were lost to them (the
+    # footer still counted them). Now the torn file is left as a crash would leave it, and
+    # the next plan starts the next file.
+    path = tmp_path / "full.mcap"
+    script = FULL_DISK_WRITER.format(root=str(ROOT), tests=str(Path(__file__).parent))
+    out = subprocess.run(
+        [sys.executable, "-c", script, str(path)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+        check=False,
+    )
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout)
+    paths = [Path(p) for p in report["paths"]]
+    assert report["failed"] == [3, 4, 5]
+    assert paths[0] == path
+    # Every plan that was written, once each, across the files: 0-2 in the first (torn by
+    # plan 3), 6-8 in the last, which ends with its summary.
+    frames = []
+    for p in paths:
+        requests = recover(p).topics.get("/quadgrasp/request", [])
+        frames += [json.loads(m.data)["frame_id"] for m in requests]
+    assert sorted(frames) == [0, 1, 2, 6, 7, 8]
+    assert mcap_topic_counts(paths[-1])["/quadgrasp/request"] == 3

@@ -228,6 +228,7 @@ def test_a_replacement_planner_finishes_its_jobs_at_close() -> None:
     pool = PlannerPool(1, depth=2)
     try:
         job = job_for(IMAGE)
+        assert pool.stats() == {"processes": 1, "running": 1, "deaths": 0}
         for _ in range(2):
             planner = pool._planners[0]
             assert planner.proc is not None
@@ -241,6 +242,8 @@ def test_a_replacement_planner_finishes_its_jobs_at_close() -> None:
             _wait_until("answers from the replacement", lambda: _answers(pool, job))
             assert list(pool._readers) == [0]
             assert pool._readers[0].is_alive()
+        # The health reply shows what only the log said: the planners died and came back.
+        assert pool.stats() == {"processes": 1, "running": 1, "deaths": 2}
         # A large frame: long enough a plan (tens of ms) to be in flight when close() runs.
         slow = job_for(np.ascontiguousarray(np.kron(IMAGE, np.ones((6, 6), np.uint8))))
         box: list[PlanOutcome] = []

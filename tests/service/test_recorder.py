@@ -12,7 +12,7 @@ import pytest
 
 from planner_core import Gripper, plan_grasp
 from planner_core.scenes import demo_scene
-from service.sinks.base import PlanBundle, PlanContext, PlanRecorder
+from service.sinks.base import PlanBundle, PlanContext, PlanRecorder, write_all
 from service.sinks.process import ProcessSinkHub, WriterSpec
 from tests.service.recorder_writers import digest
 
@@ -219,3 +219,42 @@ def test_a_restart_keeps_a_suffixless_mcap_session_whole(tmp_path: Path) -> None
     moved = keep_previous(path, default_suffix=MCAP_SUFFIX)
     assert len(moved) == 3
     assert not any(f.exists() for f in files)
+
+
+class _FlakyWriter:
+    """Fails while ``full`` is set, as a writer on a full disk does."""
+
+    def __init__(self) -> None:
+        self.full = False
+        self.written = 0
+
+    def write(self, bundle: PlanBundle) -> None:
+        if self.full:
+            raise OSError(28, "No space left on device")
+        self.written += 1
+
+    def close(self) -> None:
+        pass
+
+
+def test_a_run_of_writer_failures_is_logged_once(caplog: pytest.LogCaptureFixture) -> None:
+    # A full disk logged two tracebacks for every plan (576 of 691 log lines in an audit).
+    writer = _FlakyWriter()
+    failing: dict[int, int] = {}
+    bundle = _bundle("square", 0)
+    with caplog.at_level(logging.WARNING, logger="service.sinks"):
+        assert write_all([writer], bundle, failing=failing) == 0
+        writer.full = True
+        assert [write_all([writer], bundle, failing=failing) for _ in range(5)] == [1] * 5
+        writer.full = False
+        assert write_all([writer], bundle, failing=failing) == 0
+    messages = [(r.getMessage(), r.exc_info is not None) for r in caplog.records]
+    assert messages == [
+        (
+            "sink _FlakyWriter failed; planning goes on (further failures in a row are counted, "
+            "not logged)",
+            True,
+        ),
+        ("sink _FlakyWriter writes again", False),
+    ]
+    assert (writer.written, failing) == (2, {})

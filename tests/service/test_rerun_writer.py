@@ -367,3 +367,21 @@ def test_the_layout_stops_growing_after_max_layout_cameras(
     warnings = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
     assert len(warnings) == 1
     assert repr(cameras[MAX_LAYOUT_CAMERAS]) in warnings[0]
+
+
+def test_the_stamp_timeline_is_exact_to_the_nanosecond(tmp_path: Path) -> None:
+    # It was float seconds: today's stamps rounded by ~0.2 us, and a stamp near 2**63 (the
+    # protocol allows any int64) raised OverflowError: that plan was missing from the .rrd.
+    path = tmp_path / "stamps.rrd"
+    writer = RerunWriter(path)
+    bundle = _bundle("square", 0)
+    stamps = [1_700_000_000_123_456_789, 2**63 - 1]
+    for i, stamp in enumerate(stamps):
+        writer.write(replace(bundle, context=replace(bundle.context, stamp_ns=stamp, sequence=i)))
+    writer.close()
+    got = []
+    for chunk in rerun_chunk.RrdReader(path).store().stream():
+        if str(chunk.entity_path) == "/camera/cam0/image":
+            batch = chunk.to_record_batch()
+            got += batch.column(batch.schema.get_field_index("stamp")).cast("int64").to_pylist()
+    assert sorted(got) == stamps

@@ -41,7 +41,7 @@ from planner_core.scenes import demo_scene, make_part, render_scene
 from service.cli import main as service_main
 from service.config import ZenohSettings
 from service.security import TlsSettings
-from tests.conftest import ServiceProcess, start_service_in
+from tests.conftest import ServiceProcess, mcap_topic_counts, start_service_in
 
 
 def _image(shape: str = "u_shape", **kw: float) -> np.ndarray:
@@ -512,6 +512,11 @@ def test_check_config(tmp_path: Path) -> None:
         # Endpoints Zenoh cannot parse passed the check, and the service then failed to start.
         ('[zenoh]\nconnect = ["tcp/"]\n', "zenoh.connect): 'tcp/' is not a zenoh endpoint"),
         ('[zenoh]\nlisten = ["/x"]\n', "zenoh.listen): '/x' is not a zenoh endpoint"),
+        # Zenoh parses these too; the session then failed to open (exit 1 after the check's 0).
+        ('[zenoh]\nlisten = ["tcp/127.0.0.1"]\n', "'tcp/127.0.0.1': expected tcp/HOST:PORT"),
+        ('[zenoh]\nlisten = ["tcp/127.0.0.1:99999"]\n', "with a port 0..65535"),
+        ('[zenoh]\nlisten = ["tcp/127.0.0.1:abc"]\n', "expected tcp/HOST:PORT"),
+        ('[zenoh]\nconnect = ["foo/127.0.0.1:7600"]\n', "unknown protocol 'foo'"),
     ],
 )
 def test_a_mistyped_config_is_a_config_error_not_a_traceback(
@@ -543,6 +548,31 @@ def test_a_client_config_with_tls_needs_no_empty_listen(tmp_path: Path) -> None:
         tls=TlsSettings(root_ca_certificate=ca),
     )
     assert settings.listen == ()
+
+
+@pytest.mark.parametrize("option", ["--mcap", "--rrd"])
+def test_a_service_that_cannot_make_its_recording_exits_1_with_one_line(
+    tmp_path: Path, option: str
+) -> None:
+    # The writers open their files in the recorder process: the service used to start, serve
+    # and exit 0 without recording anything, after one warning.
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    target = blocker / "session.mcap"
+    out = subprocess.run(
+        [sys.executable, "-m", "service", option, str(target), "--listen", "tcp/127.0.0.1:0"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert out.returncode == 1, out.stderr
+    assert (
+        f"grasp-service: cannot start: cannot record to {target}: a file in its path is not a "
+        "folder" in out.stderr
+    )
+    assert "Traceback" not in out.stderr
+    assert "started service_id" not in out.stderr
 
 
 def test_a_service_that_cannot_listen_exits_1_with_one_line() -> None:
@@ -589,6 +619,62 @@ def _running(pid: int) -> bool:
     """The process exists and is not a zombie."""
     status = Path(f"/proc/{pid}/status")
     return status.exists() and "zombie" not in status.read_text()
+
+
+def test_sigterm_to_the_whole_process_group_still_stops_cleanly(tmp_path: Path) -> None:
+    """systemd's stop (KillMode=control-group) and ``kill -TERM -- -PGID`` signal every
+    process of the service: the planner and recorder processes died of it, failing the plans
+    in flight (``internal``) and leaving the recording without its summary. They leave
+    stopping to the service now, which finishes those plans and closes the recording."""
+    import os
+
+    mcap = tmp_path / "s.mcap"
+    svc = start_service_in(
+        tmp_path, "--processes", "2", "--mcap", str(mcap), service_id="svc-group"
+    )
+    parts = [
+        make_part("u_shape", center_xy=(110 + 210 * i, 110 + 185 * j), size_px=120)
+        for i in range(6)
+        for j in range(5)
+    ]
+    heavy = np.ascontiguousarray(render_scene(parts, size_hw=(960, 1280)).image)
+    outcomes: list[str] = []
+    try:
+        with GraspClient(connect=[svc.endpoint], timeout_s=60) as client:
+            client.wait_for_service()
+            children = [
+                int(p)
+                for p in subprocess.run(
+                    ["pgrep", "-P", str(svc.proc.pid)], capture_output=True, text=True, check=False
+                ).stdout.split()
+            ]
+            assert len(children) >= 3  # two planners and the recorder
+
+            def ask() -> None:
+                try:
+                    client.plan("c", image=heavy, config={"early_stop": False})
+                    outcomes.append("ok")
+                except QuadgraspError as exc:
+                    outcomes.append(repr(exc))
+
+            threads = [threading.Thread(target=ask) for _ in range(6)]
+            for t in threads:
+                t.start()
+            deadline = time.monotonic() + 30
+            while client.health("svc-group")["queued"] < 2:  # four in flight, two queued
+                assert time.monotonic() < deadline, "the queries never queued up"
+                time.sleep(0.01)
+            for pid in [svc.proc.pid, *children]:
+                os.kill(pid, signal.SIGTERM)
+            for t in threads:
+                t.join(timeout=60)
+            code = svc.proc.wait(timeout=60)
+    finally:
+        svc.stop()
+    assert code == 0, svc.log()
+    assert outcomes == ["ok"] * 6, outcomes
+    assert "died" not in svc.log()
+    assert mcap_topic_counts(mcap)["/quadgrasp/request"] == 6
 
 
 def test_planner_processes_do_not_outlive_a_killed_service(tmp_path: Path) -> None:

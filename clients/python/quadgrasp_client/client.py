@@ -54,9 +54,9 @@ ImageArg = NDArray[np.uint8] | str | Path | None
 GONE_GRACE_S = 2.0
 """How long a query still waits for its answer once the liveliness token of the service
 instance it was sent to goes. An instance stopping cleanly (SIGINT, SIGTERM) withdraws its
-token first and then answers the queries it has queued, within a few plans' time; one that
-died never answers, and a router does not always end such a query: after this the query is
-given up on (and asked of another live instance)."""
+token first, plans the queries it has queued for 1 s more and answers the rest ``busy`` (asked
+of another instance at once); one that died never answers, and a router does not always end
+such a query: after this the query is given up on (and asked of another live instance)."""
 
 
 class _ClientCore:

@@ -49,9 +49,19 @@ def checked_timeout(name: str, value: object) -> float:
     return float(value)
 
 
+# Zenoh's link protocols; those over IP take HOST:PORT.
+_PROTOCOLS = frozenset(
+    {"tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial", "vsock"}
+)
+_IP_PROTOCOLS = frozenset({"tcp", "udp", "tls", "quic", "ws"})
+
+
 def check_endpoints(kind: str, endpoints: Sequence[str]) -> list[str]:
     """``endpoints`` as a list if Zenoh can parse every one (``tcp/HOST:PORT``,
-    ``tls/HOST:PORT``, ...), else SessionConfigError naming ``kind`` and the endpoint."""
+    ``tls/HOST:PORT``, ...), of a protocol Zenoh has, with a port 0..65535 for those over IP;
+    else SessionConfigError naming ``kind`` and the endpoint. (Zenoh's own parse passes
+    ``tcp/HOST`` without a port, ``tcp/HOST:99999`` and ``foo/HOST:1``: a configuration
+    check passed them, and the session then failed to open.)"""
     if isinstance(endpoints, str) or not all(isinstance(e, str) for e in endpoints):
         raise SessionConfigError(f"{kind}: expected a list of endpoint strings, got {endpoints!r}")
     for endpoint in endpoints:
@@ -63,6 +73,20 @@ def check_endpoints(kind: str, endpoints: Sequence[str]) -> list[str]:
                 f"{kind}: {endpoint!r} is not a zenoh endpoint PROTOCOL/ADDRESS[?METADATA]"
                 f"[#CONFIG] (e.g. {DEFAULT_ENDPOINT})"
             ) from exc
+        protocol, _, address = endpoint.partition("/")
+        address = address.split("?", 1)[0].split("#", 1)[0]
+        if protocol not in _PROTOCOLS:
+            raise SessionConfigError(
+                f"{kind}: {endpoint!r}: unknown protocol {protocol!r} (one of "
+                f"{', '.join(sorted(_PROTOCOLS))})"
+            )
+        if protocol in _IP_PROTOCOLS:
+            host, colon, port = address.rpartition(":")
+            if not colon or not host or not port.isdigit() or int(port) > 65535:
+                raise SessionConfigError(
+                    f"{kind}: {endpoint!r}: expected {protocol}/HOST:PORT with a port "
+                    f"0..65535 (e.g. {DEFAULT_ENDPOINT})"
+                )
     return list(endpoints)
 
 
