@@ -29,8 +29,12 @@ from planner_core.scenes import demo_scene, make_part, render_scene
 from service.process import start_router, start_service
 
 
-def test_two_replicas_share_the_load_and_survive_a_kill(tmp_path: Path) -> None:
-    """Two replicas behind a router; 8 client threads; one replica killed mid-run."""
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
+def test_two_replicas_share_the_load_and_survive_losing_one(
+    tmp_path: Path, sig: signal.Signals
+) -> None:
+    """Two replicas behind a router; 8 client threads; one replica killed mid-run, or
+    stopped cleanly (its queued queries answered, or answered busy and asked of the other)."""
     router = start_router()
     a = start_service(service_id="svc-a", router=router.endpoint, log_path=tmp_path / "a.log")
     b = start_service(service_id="svc-b", router=router.endpoint, log_path=tmp_path / "b.log")
@@ -67,7 +71,7 @@ def test_two_replicas_share_the_load_and_survive_a_kill(tmp_path: Path) -> None:
         deadline = time.monotonic() + 60
         while sum(served.values()) < 40 and time.monotonic() < deadline and not lost:
             time.sleep(0.01)
-        a.proc.send_signal(signal.SIGKILL)  # mid-run, with queries in flight
+        a.proc.send_signal(sig)  # mid-run, with queries in flight
         killed.set()
         for t in threads:
             t.join(timeout=120)
