@@ -11,6 +11,7 @@ from __future__ import annotations
 import itertools
 import json
 import logging
+import math
 import queue
 import threading
 import time
@@ -40,6 +41,9 @@ still queued then are answered ``busy``, and the clients ask another instance.""
 STOP_TIMEOUT_S = 30.0
 """How long stop() waits for the plans under way before it closes the session under them."""
 STOPPING_MESSAGE = "the service instance is stopping; ask another instance"
+BUSY_LOG_INTERVAL_S = 1.0
+"""Busy replies are logged at most once this often: a storm of them (thousands a second, each
+a line) would rotate away the log that explains it; the health reply counts every one."""
 
 
 def _request_id_of(payload: bytes | None) -> str | None:
@@ -126,6 +130,10 @@ class GraspService:
         self._workers = config.workers
         # Set by stop(): queries still queued after then are answered ``busy``, not planned.
         self._drain_until: float | None = None
+        # Busy replies are logged at most once a BUSY_LOG_INTERVAL_S, with how many went unlogged.
+        self._busy_log_lock = threading.Lock()
+        self._busy_logged_at = -math.inf
+        self._busy_unlogged = 0
 
     # -- lifecycle -------------------------------------------------------------------------
 
@@ -412,7 +420,16 @@ class GraspService:
                 }
             )
         )
-        _log.info("plan error code=%s message=%s", code, message[:200])
+        if code == "busy":
+            now = time.monotonic()
+            with self._busy_log_lock:
+                if now - self._busy_logged_at < BUSY_LOG_INTERVAL_S:
+                    self._busy_unlogged += 1
+                    return
+                unlogged, self._busy_unlogged, self._busy_logged_at = self._busy_unlogged, 0, now
+            if unlogged:
+                message += f" (and {unlogged} busy replies before this one, not logged)"
+        _log.info("plan error code=%s message=%s", code, message[:300])
 
     def _publish_result(self, payload: bytes | str) -> None:
         """Put a copy of a reply on the result key, for monitors."""

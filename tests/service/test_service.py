@@ -230,16 +230,22 @@ def test_busy_when_the_queue_is_full(tmp_path: Path) -> None:
             with lock:
                 results.append(outcome)
 
-        threads = [threading.Thread(target=one) for _ in range(8)]
+        threads = [threading.Thread(target=one) for _ in range(16)]
         for t in threads:
             t.start()
         for t in threads:
             t.join(timeout=120)
-        assert len(results) == 8
-        assert "busy" in results
+        assert len(results) == 16
         assert "ok" in results
     finally:
         assert svc.stop() == 0
+    busy = results.count("busy")
+    assert busy >= 3
+    # A storm of busy replies is logged a line a second, not a line a reply (the counters
+    # have every one).
+    lines = [line for line in svc.log().splitlines() if "plan error code=busy" in line]
+    assert 1 <= len(lines) < busy
+    assert f"busy={busy} " in svc.log()
 
 
 def test_many_clients_at_once_while_a_camera_streams(service: ServiceProcess) -> None:
