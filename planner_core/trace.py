@@ -197,7 +197,7 @@ class CandidateBatch:
     def p2(self) -> NDArray[np.float64]:
         """(N, 2) opposite contacts, image px (NaN: none)."""
         s = self.scored
-        p2 = np.full((s.n, 2), np.nan)
+        p2: NDArray[np.float64] = np.full((s.n, 2), np.nan, np.float64)
         p2[s.kept] = s.values[2:4].T
         return p2 + np.array(s.offset_xy, np.float64)
 
