@@ -1,7 +1,9 @@
 """``grasp-replay FILE.mcap``: verify, convert or re-send a recorded session.
 
-    grasp-replay FILE.mcap --verify             plan every recorded frame and request again;
+    grasp-replay FILE.mcap --verify [--exact]   plan every recorded frame and request again;
                                                 exit 1 on any difference from the recorded reply
+                                                (floats: beyond rounding, 1e-9 relative, as
+                                                another CPU may round them; --exact: any bit)
     grasp-replay FILE.mcap --rrd OUT.rrd        the session as a Rerun recording (its plans
                                                 traced again, and the service's log lines)
     grasp-replay FILE.mcap --republish [--connect ENDPOINT] [--speed 1.0]
@@ -30,6 +32,7 @@ import argparse
 import itertools
 import json
 import logging
+import math
 import os
 import sys
 import time
@@ -312,35 +315,76 @@ def replan(plan: RecordedPlan, *, trace: PlanRecorder | None = None) -> dict[str
 # Differences listed per request at most (the rest are counted).
 _MAX_DIFFERENCES = 12
 
+# Another CPU, or another numpy/OpenCV build, may round the last bits of a float differently
+# (their SIMD paths differ between AVX2 and AVX-512 machines, and so do LAPACK's): a recording
+# made on the cell's PC then replays on a laptop with values ~1e-14 apart. Floats this close
+# count as the same plan unless ``--exact`` is asked for; any other change (a level, a count,
+# a status, a value farther apart) is a difference.
+FLOAT_REL_TOL = 1e-9
+FLOAT_ABS_TOL = 1e-9
 
-def differences(recorded: dict[str, Any], new: dict[str, Any]) -> list[str]:
-    """Readable differences between two replies' planner parts, timing aside: one line per
-    differing value, by its path (``parts[3].grasp.level: recorded 3, replayed 4``)."""
+
+@dataclass(frozen=True)
+class Comparison:
+    """How a replayed reply compares with the recorded one (timing aside).
+
+    Attributes
+    ----------
+    differences : list of str
+        One readable line per differing value, by its path
+        (``parts[3].grasp.level: recorded 3, replayed 4``), at most ``_MAX_DIFFERENCES`` and a
+        count of the rest.
+    rounded : int
+        Float values that differ only within ``FLOAT_REL_TOL`` (or ``FLOAT_ABS_TOL``).
+    largest_rel : float
+        The largest relative difference among those (0 when none).
+    """
+
+    differences: list[str]
+    rounded: int
+    largest_rel: float
+
+
+def compare(recorded: dict[str, Any], new: dict[str, Any], *, exact: bool = False) -> Comparison:
+    """Compare two replies' planner parts; with ``exact``, floats must be equal bit for bit."""
     found: list[tuple[str, Any, Any]] = []
+    rounded: list[float] = []
     for key in COMPARED_KEYS:
-        _diff(key, strip_timing(recorded.get(key)), strip_timing(new.get(key)), found)
+        was, now = strip_timing(recorded.get(key)), strip_timing(new.get(key))
+        _diff(key, was, now, found, None if exact else rounded)
     out = [
         f"  {path}: recorded {_short(a)}, replayed {_short(b)}"
         for path, a, b in found[:_MAX_DIFFERENCES]
     ]
     if len(found) > _MAX_DIFFERENCES:
         out.append(f"  ... and {len(found) - _MAX_DIFFERENCES} more differences")
-    return out
+    return Comparison(out, len(rounded), max(rounded, default=0.0))
 
 
 _ABSENT = object()
 
 
-def _diff(path: str, a: Any, b: Any, found: list[tuple[str, Any, Any]]) -> None:
-    """Append the differing leaves of two JSON values (path, a, b) to ``found``."""
+def _diff(
+    path: str, a: Any, b: Any, found: list[tuple[str, Any, Any]], rounded: list[float] | None
+) -> None:
+    """Append the differing leaves of two JSON values (path, a, b) to ``found``; floats equal
+    within the tolerance go to ``rounded`` instead (their relative difference), unless it is
+    None (bit for bit)."""
     if isinstance(a, dict) and isinstance(b, dict):
         for k in [*a, *(k for k in b if k not in a)]:
-            _diff(f"{path}.{k}", a.get(k, _ABSENT), b.get(k, _ABSENT), found)
+            _diff(f"{path}.{k}", a.get(k, _ABSENT), b.get(k, _ABSENT), found, rounded)
     elif isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
         for i, (x, y) in enumerate(zip(a, b, strict=True)):
-            _diff(f"{path}[{i}]", x, y, found)
+            _diff(f"{path}[{i}]", x, y, found, rounded)
+    elif rounded is not None and type(a) is float and type(b) is float and a != b and _close(a, b):
+        rounded.append(abs(a - b) / max(abs(a), abs(b)))
     elif a != b or type(a) is not type(b):
         found.append((path, a, b))
+
+
+def _close(a: float, b: float) -> bool:
+    """Equal to within floating-point rounding (see ``FLOAT_REL_TOL``)."""
+    return math.isclose(a, b, rel_tol=FLOAT_REL_TOL, abs_tol=FLOAT_ABS_TOL)
 
 
 def _short(value: Any) -> str:
@@ -360,10 +404,12 @@ def _progress(i: int, label: str) -> None:
 _NO_PLANS = "holds no recorded plan request: not a quadgrasp session, or one that recorded none"
 
 
-def verify(path: Path) -> int:
-    """Re-plan every recorded request; 0 when all match, 1 otherwise (RecordingError: not a
-    session, or one without a single request)."""
-    checked = skipped = failed = 0
+def verify(path: Path, *, exact: bool = False) -> int:
+    """Re-plan every recorded request; 0 when all match (with ``exact``, bit for bit; else
+    floats within ``FLOAT_REL_TOL``), 1 otherwise (RecordingError: not a session, or one
+    without a single request)."""
+    checked = skipped = failed = rounded = 0
+    largest_rel = 0.0
     i = 0
     stopped: list[int] = []
     for i, plan in enumerate(read_plans(path, stopped=stopped), start=1):
@@ -394,14 +440,17 @@ def verify(path: Path) -> int:
             failed += 1
             print(f"request {rid} (#{i}): the planner now refuses it: {refused}")
             continue
-        diff = differences(plan.reply, new)
+        found = compare(plan.reply, new, exact=exact)
         checked += 1
-        if diff:
+        if found.differences:
             failed += 1
             print(
                 f"request {rid} (#{i}, camera {plan.request.get('camera')}, frame "
-                f"{plan.request.get('frame_id')}) differs:\n" + "\n".join(diff)
+                f"{plan.request.get('frame_id')}) differs:\n" + "\n".join(found.differences)
             )
+        elif found.rounded:
+            rounded += 1
+            largest_rel = max(largest_rel, found.largest_rel)
     if sys.stderr.isatty():
         print(file=sys.stderr)
     if i == 0:
@@ -409,6 +458,13 @@ def verify(path: Path) -> int:
     print(
         f"{path}: {checked} plans verified, {failed} differ, {skipped} without a plan "
         "(refused requests)"
+        + (
+            f"; {rounded} of them equal only to within floating-point rounding (largest relative "
+            f"difference {largest_rel:.1e}: this machine's CPU or numpy/OpenCV build rounds "
+            "the last bits otherwise than the recorder's; --exact counts them as differing)"
+            if rounded
+            else ""
+        )
         + (
             f"; unreadable beyond byte {stopped[0]}, the plans after it unchecked"
             if stopped
@@ -659,6 +715,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         metavar="ENDPOINT",
         help=f"with --republish (default {DEFAULT_ENDPOINT})",
     )
+    p.add_argument(
+        "--exact",
+        action="store_true",
+        help="with --verify: floats must match bit for bit (default: to within rounding, "
+        f"{FLOAT_REL_TOL:g} relative, as another CPU or library build may round them)",
+    )
     p.add_argument("--cell", default="cell0")
     p.add_argument("--speed", type=float, default=1.0, help="with --republish: pace factor")
     p.add_argument("--timeout", type=float, default=10.0)
@@ -670,7 +732,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         if args.verify:
-            return verify(args.file)
+            return verify(args.file, exact=args.exact)
         if args.rrd:
             return to_rrd(args.file, args.rrd)
         if args.summary:

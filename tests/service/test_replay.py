@@ -81,6 +81,50 @@ def test_a_changed_reply_is_reported_with_a_diff(
     assert "2 differ" in out
 
 
+def _session_with_costs_scaled(path: Path, factors: tuple[float, ...]) -> None:
+    """A session of the ellipse, one plan per factor, each reply's costs scaled by it."""
+    img = np.ascontiguousarray(demo_scene("ellipse").image)
+    writer = McapWriter(path)
+    for i, factor in enumerate(factors):
+        rec = PlanRecorder(PlanContext("cam0", i, 0, img, Gripper(), request_id=f"r{i}"))
+        reply = plan_grasp(img, trace=rec).to_dict()
+        reply["grasp"]["cost"] *= factor
+        reply["parts"][0]["grasp"]["cost"] *= factor
+        rec.bundle.reply = reply
+        writer.write(rec.bundle)
+    writer.close()
+
+
+def test_floats_equal_to_rounding_verify_unless_exact(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Another CPU rounds the last bits otherwise (the sample sessions, made on another
+    machine, replay up to ~5e-14 apart on an AVX2 one): that is the same plan, said so, and
+    a failure only with --exact. A float farther apart than 1e-9 is a difference."""
+    path = tmp_path / "rounded.mcap"
+    _session_with_costs_scaled(path, (1.0, 1.0 + 4e-16, 1.0 + 3e-14))
+    assert verify(path) == 0
+    out = capsys.readouterr().out
+    assert "3 plans verified, 0 differ" in out
+    assert "2 of them equal only to within floating-point rounding" in out
+    assert "largest relative difference 3.0e-14" in out
+    assert verify(path, exact=True) == 1
+    out = capsys.readouterr().out
+    assert "request r0" not in out
+    assert "request r1" in out
+    assert "request r2" in out
+    assert "2 differ" in out
+    assert "floating-point" not in out
+    assert replay_main([str(path), "--verify", "--exact"]) == 1
+    assert replay_main([str(path), "--verify"]) == 0
+    capsys.readouterr()
+
+    far = tmp_path / "far.mcap"
+    _session_with_costs_scaled(far, (1.0 + 1e-8,))
+    assert verify(far) == 1
+    assert "grasp.cost: recorded" in capsys.readouterr().out
+
+
 def test_a_session_cut_short_is_read_to_its_last_chunk(tmp_path: Path) -> None:
     session = RECORDINGS / "tray.mcap"
     cut = tmp_path / "cut.mcap"
