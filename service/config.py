@@ -27,6 +27,7 @@ rerun_connect = "rerun+http://127.0.0.1:9876/proxy"   # and/or stream to a live 
 mcap = "out/session.mcap"          # record to MCAP (default: off)
 record_queue_depth = 64            # plans waiting to be recorded before they are dropped
 record_keep_files = 0              # finished rotated files kept per recording (0: all)
+record_min_free_mib = 64           # recording pauses while its disk has less free (0: never)
 
 [cameras.cam0]                     # a calibrated camera: replies carry grasps in table mm
 frame = "table"
@@ -209,6 +210,9 @@ class ServiceConfig:
     # Finished rotated files kept per recording besides the one being written, the newest
     # (0: every file): a bound on its disk use.
     record_keep_files: int = 0
+    # A recording pauses (counted, logged) while its folder's disk has less free than this,
+    # MiB: a full disk breaks the log and the cell's other programs too (service/sinks/disk.py).
+    record_min_free_mib: int = 64
     # Per camera name: its image-to-table mapping. Cameras not listed answer in pixels only.
     cameras: Mapping[str, TableMapping] = field(default_factory=dict)
 
@@ -225,6 +229,7 @@ class ServiceConfig:
             ("queue_depth", 1, 100_000),
             ("record_queue_depth", 1, 100_000),
             ("record_keep_files", 0, 1_000_000),
+            ("record_min_free_mib", 0, 2**30),
             ("frames_per_camera", 1, 1000),
             ("max_frame_bytes", 1024, 2**40),
             ("max_frame_pixels", 64, 2**31),

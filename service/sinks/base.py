@@ -142,9 +142,14 @@ class BundleSink(Protocol):
 
 
 def write_all(
-    writers: list[Writer], bundle: PlanBundle, *, failing: dict[int, int] | None = None
+    writers: list[Writer],
+    bundle: PlanBundle,
+    *,
+    failing: dict[int, int] | None = None,
+    skip: set[int] | frozenset[int] = frozenset(),
 ) -> int:
-    """Give a bundle to every writer; the number that failed (logged, never raised).
+    """Give a bundle to every writer but those at the indices ``skip``; the number that
+    failed (logged, never raised).
 
     ``failing`` (writer index -> plans failed in a row), kept by the caller across calls,
     logs a run of failures once, with its traceback, and says when the writer writes again:
@@ -153,6 +158,8 @@ def write_all(
     failed = 0
     streaks = {} if failing is None else failing
     for i, writer in enumerate(writers):
+        if i in skip:
+            continue
         name = type(writer).__name__
         try:
             writer.write(bundle)

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 from service.config import ServiceConfig
+from service.sinks.disk import MIB
 from service.sinks.files import MCAP_SUFFIX
 from service.sinks.process import ProcessSinkHub, WriterSpec
 
@@ -124,4 +125,8 @@ def open_sinks(config: ServiceConfig) -> ProcessSinkHub | None:
     if config.mcap is not None:
         check_writable(Path(config.mcap))
         keep_previous(Path(config.mcap), default_suffix=MCAP_SUFFIX)
-    return ProcessSinkHub(specs, queue_depth=config.record_queue_depth)
+    return ProcessSinkHub(
+        specs,
+        queue_depth=config.record_queue_depth,
+        min_free_bytes=config.record_min_free_mib * MIB,
+    )

@@ -29,9 +29,11 @@ import struct
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from service.sinks.base import PlanBundle, Writer, close_all, write_all
+from service.sinks.disk import DiskGuard
 
 _log = logging.getLogger("service.sinks.process")
 
@@ -42,6 +44,12 @@ class WriterSpec:
 
     target: str
     kwargs: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def file(self) -> Path | None:
+        """The file the writer records to (None: it writes no file)."""
+        path = self.kwargs.get("path")
+        return None if path is None else Path(path)
 
     def build(self) -> Writer:
         """Import and construct the writer."""
@@ -74,9 +82,16 @@ def _read_exactly(fd: int, n: int) -> bytes | None:
     return b"".join(chunks)
 
 
-def _child(specs: list[WriterSpec], pipe: Any, written: Any, failures: Any) -> None:
+def _child(
+    specs: list[WriterSpec],
+    pipe: Any,
+    written: Any,
+    failures: Any,
+    skipped: Any,
+    min_free_bytes: int,
+) -> None:
     """The recorder process: build the writers, write bundles until told to stop (or until
-    the service is gone)."""
+    the service is gone), leaving a file writer out while its disk is nearly full."""
     # Ctrl-C in a terminal, and systemd's SIGTERM on stop (KillMode=control-group), reach the
     # whole process group; the parent drains and stops us (killed by SIGTERM, the recorder
     # left its files without their footers).
@@ -93,9 +108,12 @@ def _child(specs: list[WriterSpec], pipe: Any, written: Any, failures: Any) -> N
         os.nice(10)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s %(message)s")
     writers = []
+    guards: list[DiskGuard | None] = []
     for spec in specs:
         try:
             writers.append(spec.build())
+            file = spec.file
+            guards.append(None if file is None else DiskGuard(file, min_free_bytes=min_free_bytes))
         except Exception:
             _log.warning("cannot open sink %s; recording without it", spec.target, exc_info=True)
             with failures.get_lock():
@@ -130,7 +148,11 @@ def _child(specs: list[WriterSpec], pipe: Any, written: Any, failures: Any) -> N
             _log.warning("a recorded plan could not be unpickled; skipped", exc_info=True)
             failed = len(writers)
         else:
-            failed = write_all(writers, bundle, failing=failing)
+            skip = {i for i, g in enumerate(guards) if g is not None and not g.allows()}
+            failed = write_all(writers, bundle, failing=failing, skip=skip)
+            if skip:
+                with skipped.get_lock():
+                    skipped.value += len(skip)
         with failures.get_lock():
             failures.value += failed
         with written.get_lock():
@@ -147,9 +169,14 @@ class ProcessSinkHub:
     queue_depth : int
         Bundles waiting for the recorder (beyond what its pipe holds) before new ones are
         dropped (and counted).
+    min_free_bytes : int
+        A file writer is left out (counted) while its folder has less free space than this
+        (0: never; see :mod:`service.sinks.disk`).
     """
 
-    def __init__(self, specs: list[WriterSpec], *, queue_depth: int = 64) -> None:
+    def __init__(
+        self, specs: list[WriterSpec], *, queue_depth: int = 64, min_free_bytes: int = 0
+    ) -> None:
         ctx = mp.get_context("spawn")  # never fork a process that runs Zenoh and OpenCV threads
         reader, writer = ctx.Pipe(duplex=False)
         self._conn = writer
@@ -171,10 +198,11 @@ class ProcessSinkHub:
         self._gone_logged = False
         self._written = ctx.Value("q", 0)
         self._failures = ctx.Value("q", 0)
+        self._skipped = ctx.Value("q", 0)
         self._proc = ctx.Process(
             target=_child,
             name="quadgrasp-recorder",
-            args=(specs, reader, self._written, self._failures),
+            args=(specs, reader, self._written, self._failures, self._skipped, min_free_bytes),
             daemon=True,
         )
         self._proc.start()
@@ -256,13 +284,15 @@ class ProcessSinkHub:
                 self._flush_locked()
 
     def stats(self) -> dict[str, int]:
-        """Written, dropped and failed writes, and the bundles waiting for the recorder."""
+        """Written, dropped and failed writes, writes left out for want of disk space, and
+        the bundles waiting for the recorder."""
         with self._lock:
             dropped, queued = self.dropped, len(self._backlog)
         return {
             "written": int(self._written.value),
             "dropped": dropped,
             "failures": int(self._failures.value),
+            "skipped_low_disk": int(self._skipped.value),
             "queued": queued,
         }
 

@@ -54,3 +54,11 @@ class BrokenWriter:
 
     def close(self) -> None:
         """Nothing to close."""
+
+
+class StreamWriter(DigestWriter):
+    """A writer with no recording file (as Rerun streaming to a viewer): its spec has no
+    ``path``; the digests, for the test to read, go to ``out``."""
+
+    def __init__(self, out: str) -> None:
+        super().__init__(out)

@@ -56,7 +56,13 @@ def test_every_bundle_reaches_the_writer_whole_and_in_order(tmp_path: Path) -> N
         assert hub.submit(b)
     hub.close()
     stats = hub.stats()
-    assert stats == {"written": 14, "dropped": 0, "failures": 0, "queued": 0}
+    assert stats == {
+        "written": 14,
+        "dropped": 0,
+        "failures": 0,
+        "skipped_low_disk": 0,
+        "queued": 0,
+    }
     got = _lines(out)
     assert got[-1] == "closed"
     # The events' arrays are built in the recorder from what the planner kept: the same as
@@ -180,6 +186,51 @@ def test_record_keep_files_reaches_both_writers(tmp_path: Path) -> None:
     hub.submit(_bundle("ellipse", 0))
     hub.close()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.mcap", "a.rrd"]
+
+
+def test_a_nearly_full_disk_pauses_the_file_writers_and_counts(tmp_path: Path) -> None:
+    """Below ``record_min_free_mib`` free, a file writer gets nothing (the health reply counts
+    it); a writer without a file (a live viewer) goes on."""
+    guarded, stream = tmp_path / "guarded.jsonl", tmp_path / "stream.jsonl"
+    specs = [
+        WriterSpec(DIGEST, {"path": str(guarded)}),
+        WriterSpec("tests.service.recorder_writers:StreamWriter", {"out": str(stream)}),
+    ]
+    # More free space than any disk has: every file writer is paused from the start.
+    hub = ProcessSinkHub(specs, min_free_bytes=1 << 60)
+    for i in range(3):
+        assert hub.submit(_bundle("square", i))
+    hub.close()
+    stats = hub.stats()
+    assert stats["written"] == 3
+    assert stats["skipped_low_disk"] == 3
+    assert stats["failures"] == 0
+    assert _lines(guarded) == ["closed"]
+    assert [d["sequence"] for d in _lines(stream)[:-1]] == [0, 1, 2]  # type: ignore[index]
+
+
+def test_record_min_free_mib_reaches_the_recorder(tmp_path: Path) -> None:
+    """The TOML key reaches the recorder: an MCAP file on a disk with less free than asked
+    for is left a valid, empty session; with 0 the plan is in it."""
+    from mcap.reader import make_reader
+
+    from service.config import ServiceConfig
+    from service.sinks.open import open_sinks
+
+    for min_free_mib, plans in ((1 << 30, 0), (0, 1)):
+        mcap = tmp_path / f"rec-{min_free_mib}.mcap"
+        hub = open_sinks(ServiceConfig(mcap=str(mcap), record_min_free_mib=min_free_mib))
+        assert hub is not None
+        hub.submit(_bundle("ellipse", 0))
+        hub.close()
+        assert hub.stats()["skipped_low_disk"] == 1 - plans
+        with mcap.open("rb") as f:
+            summary = make_reader(f).get_summary()
+        assert summary is not None
+        topics = {c.id: c.topic for c in summary.channels.values()}
+        counts = summary.statistics.channel_message_counts if summary.statistics else {}
+        requests = sum(n for cid, n in counts.items() if topics[cid] == "/quadgrasp/request")
+        assert requests == plans
 
 
 def test_session_files_past_9999_rotations(tmp_path: Path) -> None:
