@@ -31,6 +31,7 @@ from service.handler import finish_plan, handle_plan, prepare_plan
 from service.planning import PlannerPool, warm_up
 from service.sinks.base import BundleSink, PlanBundle, PlanContext, RecordingLogHandler
 from service.sinks.open import open_sinks
+from service.stamps import StampWatch
 
 _log = logging.getLogger("service.server")
 
@@ -131,6 +132,7 @@ class GraspService:
         # Set by stop(): queries still queued after then are answered ``busy``, not planned.
         self._drain_until: float | None = None
         # Busy replies are logged at most once a BUSY_LOG_INTERVAL_S, with how many went unlogged.
+        self.stamps = StampWatch()
         self._busy_log_lock = threading.Lock()
         self._busy_logged_at = -math.inf
         self._busy_unlogged = 0
@@ -284,6 +286,7 @@ class GraspService:
             self.counters.bad_frame()
             _log.warning("frame refused key=%s reason=%s", sample.key_expr, exc)
             return
+        self.stamps.check(camera, info.frame_id, info.stamp_ns)
         self.store.put(camera, StoredFrame(data, info))
 
     def health(self) -> dict[str, Any]:

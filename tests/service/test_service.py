@@ -83,6 +83,26 @@ def test_plan_on_a_published_frame_matches_the_planner(service: ServiceProcess) 
     assert reply.request_id is not None
 
 
+def test_frames_stamped_far_from_the_service_clock_are_said_once(service: ServiceProcess) -> None:
+    """A camera stamping 0 (or years off) stretches every recording's timeline; the frames are
+    still planned on, and the log says which camera, once (not for each of its frames)."""
+    img = _image()
+    with (
+        CameraPublisher("cam0", connect=[service.endpoint]) as cam,
+        CameraPublisher("cam1", connect=[service.endpoint]) as good,
+        GraspClient(connect=[service.endpoint]) as client,
+    ):
+        for k in range(3):
+            cam.publish(img, frame_id=k, stamp_ns=k)
+        good.publish(img, frame_id=7)
+        _wait_frame(client, "cam0", 2)
+        _wait_frame(client, "cam1", 7)
+        assert client.plan("cam0").status == "ok"
+    lines = [line for line in service.log().splitlines() if "frame stamps far off" in line]
+    assert len(lines) == 1, lines
+    assert "camera=cam0 frame_id=0 stamp_ns=0: behind this machine's clock by " in lines[0]
+
+
 def test_query_carrying_its_own_image_and_part_selection(
     service: ServiceProcess, tmp_path: Path
 ) -> None:
