@@ -6,6 +6,7 @@ server turns into an error reply. This is the only place planner errors become w
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from dataclasses import dataclass
@@ -39,9 +40,28 @@ def _planner_settings(
             raise RequestError("bad_request", "give top_k once: request.top_k or config.top_k")
         overrides["top_k"] = req.top_k
     try:
-        return gripper, PlannerConfig.from_dict(overrides)
+        return gripper, planner_config(overrides)
     except (PlannerError, TypeError, OverflowError) as exc:
         raise RequestError("bad_request", str(exc)) from exc
+
+
+def planner_config(overrides: dict[str, Any]) -> PlannerConfig:
+    """``PlannerConfig.from_dict(overrides)``, built once per distinct set of overrides: a cell
+    sends the same few again and again, and checking every field took ~50 us of each query.
+    (The instances are frozen; a set that fails is checked again each time.)"""
+    if not overrides:
+        return _DEFAULT_CONFIG
+    return _config_of(json.dumps(overrides, sort_keys=True))
+
+
+_DEFAULT_CONFIG = PlannerConfig()
+
+
+@functools.lru_cache(maxsize=256)
+def _config_of(overrides_json: str) -> PlannerConfig:
+    """The config of canonical JSON overrides (a JSON round trip keeps a request's values)."""
+    config: PlannerConfig = PlannerConfig.from_dict(json.loads(overrides_json))
+    return config
 
 
 @dataclass(frozen=True)
