@@ -4,8 +4,10 @@ part selectors, and the publisher's life cycle, against real Zenoh sessions and 
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -198,3 +200,223 @@ def test_numpy_values_in_a_request_are_sent_as_python_ones(service: ServiceProce
         assert all(len(p.grasps) <= 2 for p in reply.parts)
     with pytest.raises(ProtocolError, match="top_k"):
         PlanRequest(camera="cam0", top_k=np.bool_(True))
+
+
+def _red_part_on_blue(order: str) -> np.ndarray:
+    """A red part on a blue table, channels in ``order``: read in the other order, part and
+    table are the same grey (no part)."""
+    rgb = np.zeros((240, 320, 3), np.uint8)
+    rgb[..., 2] = 76
+    rgb[60:180, 100:220] = (200, 0, 0)
+    return rgb if order == "rgb" else np.ascontiguousarray(rgb[..., ::-1])
+
+
+def test_a_query_image_is_read_in_the_colour_order_given(service: ServiceProcess) -> None:
+    """An RGB array (PIL, imageio, many camera SDKs) sent as BGR found no part: plan() could
+    not say otherwise, as CameraPublisher.publish can."""
+    rgb, bgr = _red_part_on_blue("rgb"), _red_part_on_blue("bgr")
+    with GraspClient(connect=[service.endpoint], timeout_s=10) as client:
+        want = client.plan("cam0", image=bgr)
+        assert want.status == "ok"
+        assert client.plan("cam0", image=rgb).status == "no_part"  # read as BGR: no contrast
+        got = client.plan("cam0", image=rgb, color_order="rgb")
+        assert [p.bbox for p in got.parts] == [p.bbox for p in want.parts] == [(100, 60, 120, 120)]
+        with pytest.raises(ProtocolError, match="color_order"):
+            client.plan("cam0", image=rgb, color_order="hsv")
+
+    async def run() -> None:
+        async with AsyncGraspClient(connect=[service.endpoint], timeout_s=10) as client:
+            got = await client.plan("cam0", image=rgb, color_order="rgb")
+            assert [p.bbox for p in got.parts] == [(100, 60, 120, 120)]
+
+    asyncio.run(run())
+
+
+def test_png_and_jpeg_bytes_are_query_images(service: ServiceProcess) -> None:
+    import cv2
+
+    bgr = _red_part_on_blue("bgr")
+    with GraspClient(connect=[service.endpoint], timeout_s=10) as client:
+        for ext in (".png", ".jpg"):
+            data = cv2.imencode(ext, bgr)[1].tobytes()
+            assert [p.bbox for p in client.plan("cam0", image=data).parts] == [(100, 60, 120, 120)]
+        with pytest.raises(ProtocolError, match="neither PNG nor JPEG") as info:
+            client.plan("cam0", image=bgr.tobytes())
+        assert info.value.code == "bad_image"
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match", "code"),
+    [
+        (
+            {"image": 42},
+            "image must be a uint8 numpy array, PNG/JPEG bytes or the path",
+            "bad_image",
+        ),
+        ({"gripper": "max_opening_px=80"}, "gripper must be a mapping", "bad_request"),
+        ({"config": [("accept_cost", 0.5)]}, "config must be a mapping", "bad_request"),
+        ({"frame_id": 2**63}, r"frame_id must be an integer in \[0, 2\*\*63\)", "bad_request"),
+        # The request is checked before its image: the service would say bad_request too.
+        (
+            {"frame_id": -1, "image": np.zeros((8, 8), np.uint8)},
+            "frame_id must be",
+            "bad_request",
+        ),
+    ],
+)
+def test_client_side_mistakes_are_protocol_errors_before_sending(
+    kwargs: dict[str, Any], match: str, code: str
+) -> None:
+    """They were TypeError, ValueError, a round trip to the service, or the wrong code."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    peer = open_session(mode="peer", connect=[], listen=[endpoint])
+    try:
+        with GraspClient(connect=[endpoint], timeout_s=0.5) as client:
+            with pytest.raises(ProtocolError, match=match) as info:
+                client.plan("cam0", **kwargs)
+            assert info.value.code == code
+    finally:
+        peer.close()
+
+
+class _StuckService:
+    """A live token and a plan queryable that never answers: a real Zenoh peer, or a client
+    of the peer at ``via`` (a service, whose clients then see both)."""
+
+    def __init__(self, sid: str = "stuck", *, via: str | None = None) -> None:
+        from quadgrasp_client.protocol import Keys
+
+        self.endpoint = via or f"tcp/127.0.0.1:{free_port()}"
+        if via is None:
+            self.peer = open_session(mode="peer", connect=[], listen=[self.endpoint])
+        else:
+            self.peer = open_session(mode="client", connect=[via])
+        keys = Keys("cell0")
+        self.held: list[Any] = []
+        self.queryable = self.peer.declare_queryable(keys.plan(sid), self.held.append)
+        self.token = self.peer.liveliness().declare_token(keys.service(sid))
+
+    def close(self) -> None:
+        self.token.undeclare()
+        self.queryable.undeclare()
+        self.held.clear()
+        self.peer.close()
+
+
+def test_close_ends_queries_waiting_or_in_flight_at_once() -> None:
+    """They used to run to their timeout and then blame the service ("no service instance
+    took it", ServiceUnavailable)."""
+    import threading
+
+    stuck = _StuckService()
+    try:
+        for wait_for_service in (False, True):
+            # A query in flight to a stuck instance; or one waiting for an instance of a
+            # cell that has none.
+            cell = "empty" if wait_for_service else "cell0"
+            client = GraspClient(cell, connect=[stuck.endpoint], timeout_s=20)
+            if not wait_for_service:
+                client.wait_for_service(5)
+            errors: list[BaseException] = []
+
+            def ask(c: GraspClient = client, out: list[BaseException] = errors) -> None:
+                try:
+                    c.plan("cam0")
+                except BaseException as exc:
+                    out.append(exc)
+
+            worker = threading.Thread(target=ask)
+            worker.start()
+            time.sleep(0.5)
+            t0 = time.monotonic()
+            client.close()
+            worker.join(10)
+            assert not worker.is_alive()
+            assert time.monotonic() - t0 < 3
+            assert len(errors) == 1
+            assert type(errors[0]) is QuadgraspError
+            assert "is closed" in str(errors[0])
+
+        async def run() -> None:
+            client = AsyncGraspClient(connect=[stuck.endpoint], timeout_s=20)
+            await client.wait_for_service(5)
+            task = asyncio.ensure_future(client.plan("cam0"))
+            await asyncio.sleep(0.5)
+            t0 = time.monotonic()
+            await client.close()
+            with pytest.raises(QuadgraspError, match="is closed"):
+                await asyncio.wait_for(task, 5)
+            assert time.monotonic() - t0 < 3
+
+        asyncio.run(run())
+    finally:
+        stuck.close()
+
+
+def test_an_async_query_given_up_on_ends_quietly(caplog: pytest.LogCaptureFixture) -> None:
+    """A plan cancelled by its caller (asyncio.wait_for) went on in Zenoh, and when it ended
+    after the event loop had closed, its callbacks logged 'Event loop is closed' tracebacks
+    (zenoh.handlers' "callback error")."""
+    stuck = _StuckService()
+    client: AsyncGraspClient | None = None
+    try:
+
+        async def run() -> AsyncGraspClient:
+            c = AsyncGraspClient(connect=[stuck.endpoint], timeout_s=1.0)
+            await c.wait_for_service(5)
+            with pytest.raises(TimeoutError):
+                await asyncio.wait_for(c.plan("cam0"), 0.3)
+            return c
+
+        caplog.set_level(logging.DEBUG)
+        client = asyncio.run(run())  # the loop is closed now; the client lives on
+        time.sleep(2.0)  # past the query's own timeout
+        errors = [r for r in caplog.records if r.levelno >= logging.WARNING]
+        assert errors == [], [r.getMessage() for r in errors]
+    finally:
+        if client is not None:
+            client._close()
+        stuck.close()
+
+
+def test_a_replica_gone_between_pick_and_send_is_not_a_session_error(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The replica picked dies before the query goes out (widened here: its token goes inside
+    the pick). The sync client raised QuadgraspError ("the zenoh session cannot send it:
+    Query was cancelled") instead of asking the other replica."""
+    from quadgrasp_client import client as client_module
+
+    from tests.conftest import start_service_in
+
+    live = start_service_in(tmp_path, service_id="svc-b")
+    stuck = _StuckService("svc-a", via=live.endpoint)  # sorts first: picked first
+    original = client_module._ClientCore._pick
+    state = {"done": False}
+
+    def pick(self: client_module._ClientCore, *args: Any, **kwargs: Any) -> str:
+        sid = original(self, *args, **kwargs)
+        if sid == "svc-a" and not state["done"]:
+            state["done"] = True
+            stuck.token.undeclare()
+            deadline = time.monotonic() + 5
+            while "svc-a" in self.services() and time.monotonic() < deadline:
+                time.sleep(0.01)
+        return sid
+
+    try:
+        with GraspClient(connect=[live.endpoint], timeout_s=10) as client:
+            deadline = time.monotonic() + 10
+            while set(client.services()) != {"svc-a", "svc-b"}:
+                assert time.monotonic() < deadline, client.services()
+                time.sleep(0.05)
+            monkeypatch.setattr(client_module._ClientCore, "_pick", pick)
+            client._next = 0
+            reply = client.plan("cam0", image=np.ascontiguousarray(_red_part_on_blue("bgr")))
+            assert state["done"]
+            assert reply.service_id == "svc-b"
+    finally:
+        monkeypatch.undo()
+        stuck.queryable.undeclare()
+        stuck.peer.close()
+        assert live.stop() == 0

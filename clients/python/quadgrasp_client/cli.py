@@ -356,12 +356,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         PlanRequest(  # checked as it is made
             camera=args.camera, frame_id=args.frame_id, part=part, gripper=gripper, top_k=args.top_k
         )
-        if args.image is not None:
-            encode_file(args.image)
+        # Read once, here: a file that cannot be read is reported before the session opens.
+        image = None if args.image is None else encode_file(args.image)[0]
         with _client(args, connect, tls, credentials) as client:
             reply = client.plan(
                 args.camera,
-                image=args.image,
+                image=image,
                 frame_id=args.frame_id,
                 part=part,
                 top_k=args.top_k,

@@ -8,11 +8,14 @@ replies into typed exceptions carrying the code.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
+import os
 import threading
 import time
 import uuid
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import replace
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Self
@@ -29,7 +32,7 @@ from quadgrasp_client.errors import (
     ServiceUnavailable,
     service_error,
 )
-from quadgrasp_client.frames import encode_array, encode_file
+from quadgrasp_client.frames import encode_array, encode_bytes, encode_file
 from quadgrasp_client.protocol import (
     DEFAULT_PREFIX,
     Keys,
@@ -49,7 +52,7 @@ from quadgrasp_client.session import (
     open_session,
 )
 
-ImageArg = NDArray[np.uint8] | str | Path | None
+ImageArg = NDArray[np.uint8] | str | Path | bytes | bytearray | memoryview | None
 
 GONE_GRACE_S = 2.0
 """How long a query still waits for its answer once the liveliness token of the service
@@ -146,11 +149,15 @@ class _ClientCore:
                 if not watchers:
                     del self._watchers[sid]
 
+    def closed_error(self) -> QuadgraspError:
+        """What a query of a closed client raises (also one that was waiting or in flight)."""
+        return QuadgraspError(f"this client of cell {self.keys.cell!r} is closed")
+
     def _timeout(self, timeout_s: float | None) -> float:
         """A call's timeout: the client's default, or ``timeout_s`` checked as the
         constructor checks it. Every call asks for it first: QuadgraspError once closed."""
         if self._closed:
-            raise QuadgraspError(f"this client of cell {self.keys.cell!r} is closed")
+            raise self.closed_error()
         return self.timeout_s if timeout_s is None else checked_timeout("timeout_s", timeout_s)
 
     def services(self) -> list[str]:
@@ -177,6 +184,8 @@ class _ClientCore:
             return sid
         with self._changed:
             while not (candidates := [s for s in self._live if s not in exclude]):
+                if self._closed:
+                    raise self.closed_error()
                 left = deadline - time.monotonic()
                 if left <= 0:
                     raise ServiceUnavailable(self.keys.cell, timeout_s)
@@ -208,14 +217,16 @@ class _ClientCore:
         gripper: Mapping[str, float] | None,
         config: Mapping[str, Any] | None,
         image: ImageArg,
+        color_order: str = "bgr",
     ) -> tuple[PlanRequest, bytes | None]:
-        """The request and, when the query carries its own image, the attachment bytes."""
-        data: bytes | None = None
-        info = None
-        if isinstance(image, np.ndarray):
-            data, info = encode_array(image, frame_id=frame_id or 0)
-        elif image is not None:
-            data, info = encode_file(image, frame_id=frame_id or 0)
+        """The request and, when the query carries its own image, the attachment bytes
+        (ProtocolError for anything the service would refuse, before the image is read)."""
+        for name, value in (("gripper", gripper), ("config", config)):
+            if value is not None and not isinstance(value, Mapping):
+                raise ProtocolError(
+                    f"{name} must be a mapping of field overrides (e.g. "
+                    f"{{'max_opening_px': 180}}), got {type(value).__name__}"
+                )
         req = PlanRequest(
             camera=check_name("camera", camera),
             frame_id=frame_id,
@@ -224,9 +235,23 @@ class _ClientCore:
             gripper=dict(gripper or {}),
             config=dict(config or {}),
             request_id=uuid.uuid4().hex,
-            image=info,
         )
-        return req, data
+        if image is None:
+            return req, None
+        fid = req.frame_id or 0
+        if isinstance(image, np.ndarray):
+            data, info = encode_array(image, frame_id=fid, color_order=color_order)
+        elif isinstance(image, (bytes, bytearray, memoryview)):
+            data, info = encode_bytes(image, frame_id=fid)
+        elif isinstance(image, (str, os.PathLike)):
+            data, info = encode_file(image, frame_id=fid)
+        else:
+            raise ProtocolError(
+                "image must be a uint8 numpy array, PNG/JPEG bytes or the path of a PNG/JPEG "
+                f"file, got {type(image).__name__}",
+                code="bad_image",
+            )
+        return replace(req, image=info), data
 
     @staticmethod
     def _raise_error(reply: zenoh.Reply, what: str, timeout_s: float) -> None:
@@ -269,10 +294,13 @@ class _ClientCore:
         return value
 
     def _close(self) -> None:
-        """Undeclare and close what this client opened; closing again does nothing."""
-        if self._closed:
-            return
-        self._closed = True
+        """Undeclare and close what this client opened; closing again does nothing. Queries
+        waiting for a service, or in flight, end with :meth:`closed_error`."""
+        with self._changed:
+            if self._closed:
+                return
+            self._closed = True
+            self._changed.notify_all()  # queries waiting for a live service
         try:
             self._tokens.undeclare()
         finally:
@@ -492,6 +520,8 @@ class GraspClient(_ClientCore):
         with self._changed:
             deadline = time.monotonic() + t
             while not self._live:
+                if self._closed:
+                    raise self.closed_error()
                 left = deadline - time.monotonic()
                 if left <= 0:
                     raise ServiceUnavailable(self.keys.cell, t)
@@ -508,6 +538,7 @@ class GraspClient(_ClientCore):
         gripper: Mapping[str, float] | None = None,
         config: Mapping[str, Any] | None = None,
         image: ImageArg = None,
+        color_order: str = "bgr",
         timeout_s: float | None = None,
         service_id: str | None = None,
     ) -> PlanReply:
@@ -528,8 +559,13 @@ class GraspClient(_ClientCore):
         gripper, config : mapping, optional
             ``Gripper`` / ``PlannerConfig`` field overrides, e.g. ``{"max_opening_px": 180}``;
             for a calibrated camera the sizes may be in mm (``{"max_opening_mm": 80}``).
-        image : numpy.ndarray or path, optional
-            Plan on this image instead of a stored frame (sent in the query's attachment).
+        image : numpy.ndarray, bytes or path, optional
+            Plan on this image instead of a stored frame (sent in the query's attachment): a
+            HxW uint8 array (mono8) or HxWx3 (in ``color_order``), PNG/JPEG bytes, or the
+            path of a PNG/JPEG file.
+        color_order : {"bgr", "rgb"}
+            The channel order of a 3-channel ``image`` array (OpenCV's is BGR; PIL's,
+            imageio's and many camera SDKs' RGB). Default ``"bgr"``.
         timeout_s : float, optional
             Default: the client's ``timeout_s``.
         service_id : str, optional
@@ -551,6 +587,7 @@ class GraspClient(_ClientCore):
             gripper=gripper,
             config=config,
             image=image,
+            color_order=color_order,
         )
         with _Attempts(self, service_id, t) as attempts:
             while True:
@@ -624,6 +661,8 @@ class GraspClient(_ClientCore):
         ``gone``'s GraspTimeout) when ``gone`` finds the instance gone meanwhile."""
         cancel = zenoh.CancellationToken()
         gone.watch(cancel.cancel)
+        if gone.gone:  # picked, and gone before anything was sent: ask another instance
+            raise gone.no_reply(what, timeout_s)
         try:
             for reply in self._session.get(
                 key,
@@ -634,7 +673,13 @@ class GraspClient(_ClientCore):
             ):
                 return reply
         except zenoh.ZError as exc:  # e.g. a ``session`` given to it, closed since
+            if self._closed:
+                raise self.closed_error() from exc
+            if gone.gone:  # cancelled as the instance went: another one is asked
+                raise gone.no_reply(what, timeout_s) from exc
             raise _session_error(what, exc) from exc
+        if self._closed:
+            raise self.closed_error()
         raise gone.no_reply(what, timeout_s)
 
     def close(self) -> None:
@@ -678,6 +723,8 @@ class AsyncGraspClient(_ClientCore):
         ``timeout_s``, the caller's whole timeout)."""
         deadline = time.monotonic() + wait_s
         while True:
+            if self._closed:
+                raise self.closed_error()
             live = self.services()
             if live:
                 return live[0]
@@ -699,33 +746,48 @@ class AsyncGraspClient(_ClientCore):
         ends (``gone``'s GraspTimeout) when ``gone`` finds the instance gone meanwhile."""
         loop = asyncio.get_running_loop()
         done: asyncio.Future[zenoh.Reply] = loop.create_future()
+        cancel = zenoh.CancellationToken()
 
         def settle(reply: zenoh.Reply | None) -> None:
             if done.done():
                 return
-            if reply is None:
-                done.set_exception(gone.no_reply(what, timeout_s))
-            else:
+            if reply is not None:
                 done.set_result(reply)
+            elif self._closed:
+                done.set_exception(self.closed_error())
+            else:
+                done.set_exception(gone.no_reply(what, timeout_s))
 
-        def on_reply(reply: zenoh.Reply) -> None:
-            loop.call_soon_threadsafe(settle, reply)
+        def to_loop(reply: zenoh.Reply | None) -> None:
+            # From Zenoh's threads. The loop may be closed by now: a query given up on (the
+            # task cancelled) is cancelled below, but a callback can already be on its way.
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(settle, reply)
 
         def on_end() -> None:
             # Called when the query is finished: after its replies (a timed-out query gets
             # Zenoh's Timeout error reply first), or without any.
-            loop.call_soon_threadsafe(settle, None)
+            to_loop(None)
 
-        gone.watch(on_end)
+        def on_gone() -> None:
+            cancel.cancel()
+            on_end()
+
+        gone.watch(on_gone)
+        if gone.gone:  # picked, and gone before anything was sent: ask another instance
+            raise gone.no_reply(what, timeout_s)
         try:
             self._session.get(
                 key,
-                zenoh.handlers.Callback(on_reply, on_end),
+                zenoh.handlers.Callback(to_loop, on_end),
                 payload=payload,
                 attachment=attachment,
                 timeout=timeout_s,
+                cancellation_token=cancel,
             )
         except zenoh.ZError as exc:  # e.g. a ``session`` given to it, closed since
+            if self._closed:
+                raise self.closed_error() from exc
             raise _session_error(what, exc) from exc
         try:
             # The extra second only guards against a lost end-of-query notification.
@@ -734,6 +796,10 @@ class AsyncGraspClient(_ClientCore):
             raise  # the query's own (a TimeoutError too)
         except TimeoutError:
             raise GraspTimeout(what, timeout_s) from None
+        finally:
+            # Answered, failed, or the awaiting task was cancelled: end the query (no-op
+            # when it is over), so that it neither runs on nor calls back later.
+            cancel.cancel()
 
     async def plan(
         self,
@@ -745,6 +811,7 @@ class AsyncGraspClient(_ClientCore):
         gripper: Mapping[str, float] | None = None,
         config: Mapping[str, Any] | None = None,
         image: ImageArg = None,
+        color_order: str = "bgr",
         timeout_s: float | None = None,
         service_id: str | None = None,
     ) -> PlanReply:
@@ -758,6 +825,7 @@ class AsyncGraspClient(_ClientCore):
             gripper=gripper,
             config=config,
             image=image,
+            color_order=color_order,
         )
         with _Attempts(self, service_id, t) as attempts:
             if service_id is None:

@@ -57,6 +57,33 @@ def encode_array(
     return np.ascontiguousarray(frame).tobytes(), info
 
 
+_MAGIC: tuple[tuple[bytes, Encoding], ...] = (
+    (b"\x89PNG\r\n\x1a\n", "png"),
+    (b"\xff\xd8\xff", "jpeg"),
+)
+
+
+def encode_bytes(
+    data: bytes | bytearray | memoryview, *, frame_id: int = 0, stamp_ns: int | None = None
+) -> tuple[bytes, FrameInfo]:
+    """PNG or JPEG bytes (as a camera SDK or a file gives them), sent as they are; the
+    encoding is read from their first bytes (ProtocolError ``bad_image`` if neither)."""
+    raw = bytes(data)
+    encoding = next((enc for magic, enc in _MAGIC if raw.startswith(magic)), None)
+    if encoding is None:
+        raise ProtocolError(
+            f"image bytes are neither PNG nor JPEG (they begin {raw[:8]!r}); send raw pixels "
+            "as a numpy array",
+            code="bad_image",
+        )
+    info = FrameInfo(
+        encoding=encoding,
+        frame_id=frame_id,
+        stamp_ns=time.time_ns() if stamp_ns is None else stamp_ns,
+    )
+    return raw, info
+
+
 def encode_file(
     path: str | Path, *, frame_id: int = 0, stamp_ns: int | None = None
 ) -> tuple[bytes, FrameInfo]:

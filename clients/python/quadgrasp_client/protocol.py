@@ -448,9 +448,11 @@ class PlanRequest:
         check_name("camera", self.camera)
         value = _plain_int(self.frame_id)
         if value is not None and (
-            not isinstance(value, int) or isinstance(value, bool) or value < 0
+            not isinstance(value, int) or isinstance(value, bool) or not 0 <= value <= MAX_INT
         ):
-            raise ProtocolError("request.frame_id must be a non-negative integer or None")
+            raise ProtocolError(
+                f"request.frame_id must be an integer in [0, 2**63) or None, got {value!r}"[:200]
+            )
         object.__setattr__(self, "frame_id", value)
         object.__setattr__(self, "part", PartSelector.of(self.part))
         k = _plain_int(self.top_k)
