@@ -13,7 +13,7 @@ connect = []
 [service]
 cell = "cell0"
 prefix = "quadgrasp"
-service_id = "svc-<hostname>-<pid>"   # default
+# service_id = "svc-a"            # default "svc-<hostname>-<pid>"
 workers = 2                        # threads answering queries (each plans one at a time)
 processes = 0                      # planner processes (0: plan in the worker threads);
                                    # they take frames through /dev/shm (docker/README.md)
