@@ -131,8 +131,8 @@ class GraspService:
         self._workers = config.workers
         # Set by stop(): queries still queued after then are answered ``busy``, not planned.
         self._drain_until: float | None = None
-        # Busy replies are logged at most once a BUSY_LOG_INTERVAL_S, with how many went unlogged.
         self.stamps = StampWatch()
+        # Busy replies are logged at most once a BUSY_LOG_INTERVAL_S, with how many went unlogged.
         self._busy_log_lock = threading.Lock()
         self._busy_logged_at = -math.inf
         self._busy_unlogged = 0

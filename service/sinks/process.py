@@ -111,9 +111,11 @@ def _child(
     guards: list[DiskGuard | None] = []
     for spec in specs:
         try:
-            writers.append(spec.build())
+            writer = spec.build()
             file = spec.file
-            guards.append(None if file is None else DiskGuard(file, min_free_bytes=min_free_bytes))
+            guard = None if file is None else DiskGuard(file, min_free_bytes=min_free_bytes)
+            writers.append(writer)
+            guards.append(guard)
         except Exception:
             _log.warning("cannot open sink %s; recording without it", spec.target, exc_info=True)
             with failures.get_lock():

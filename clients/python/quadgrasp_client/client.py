@@ -775,6 +775,7 @@ class AsyncGraspClient(_ClientCore):
 
         gone.watch(on_gone)
         if gone.gone:  # picked, and gone before anything was sent: ask another instance
+            done.cancel()  # nothing will await it (its settle, already scheduled, is a no-op)
             raise gone.no_reply(what, timeout_s)
         try:
             self._session.get(
