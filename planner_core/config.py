@@ -72,7 +72,10 @@ def _finite(
     ``at_most``."""
     _require(owner, name, value, _is_real(value), "must be a real number")
     assert isinstance(value, numbers.Real)
-    number = float(value)
+    try:
+        number = float(value)
+    except OverflowError:  # an integer beyond float range (10**400)
+        number = math.inf
     _require(owner, name, value, math.isfinite(number), "must be finite")
     if positive:
         _require(owner, name, value, number > 0, "must be > 0")

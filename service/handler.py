@@ -41,7 +41,7 @@ def _planner_settings(
         overrides["top_k"] = req.top_k
     try:
         return gripper, planner_config(overrides)
-    except (PlannerError, TypeError, OverflowError) as exc:
+    except (PlannerError, TypeError) as exc:
         raise RequestError("bad_request", str(exc)) from exc
 
 

@@ -57,5 +57,10 @@ def read_image(path: Path) -> NDArray[np.uint8]:
     if image.dtype == np.uint16:
         image = np.right_shift(image, 8).astype(np.uint8)
     elif image.dtype != np.uint8:
+        if image.dtype.kind == "f" and not np.isfinite(image).all():
+            # Min-max stretching over inf made every pixel 0 (planned as "no part", exit 0).
+            raise ImageFileError(
+                f"cannot plan on {path}: its floating-point pixels include inf or NaN"
+            )
         image = cv2.normalize(image, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
     return cast(NDArray[np.uint8], image)

@@ -59,7 +59,7 @@ from planner_core import Gripper, PlannerConfig, PlannerError
 from planner_core.result import strip_timing
 from service.calibration import TableMapping
 from service.decode import decode_frame
-from service.errors import RecordingError, RequestError
+from service.errors import GraspServiceError, RecordingError, RequestError
 from service.handler import plan_reply
 from service.sinks.base import PlanBundle, PlanContext, PlanRecorder
 from service.sinks.mcap_writer import TOPIC_LOG, TOPIC_REPLY, TOPIC_REQUEST, TOPIC_SERVICE_LOG
@@ -507,7 +507,14 @@ def _traced(plan: RecordedPlan, index: int) -> PlanBundle:
     reply and error; ``index`` is its place in the file (its query number if none was
     recorded)."""
     req = plan.request
-    gripper, config, _ = _settings(req)
+    unplannable: str | None = None
+    try:
+        gripper, config, _ = _settings(req)
+    except (PlannerError, GraspServiceError, ValueError, TypeError, KeyError) as exc:
+        # Settings this version cannot read (a session recorded by a newer service, say): the
+        # plan is shown with its frame and its recorded reply, not traced again.
+        gripper, config = GripperSpec(Gripper(), {}), PlannerConfig()
+        unplannable = f"the recorded settings cannot be used here: {exc}"
     ctx = PlanContext(
         camera=req.get("camera", "camera"),
         frame_id=int(req.get("frame_id", 0)),
@@ -524,7 +531,9 @@ def _traced(plan: RecordedPlan, index: int) -> PlanBundle:
         calibration=req.get("calibration"),
     )
     rec = PlanRecorder(ctx)
-    if plan.image is not None:
+    if unplannable is not None:
+        rec.bundle.error = ("not_replanned", unplannable)
+    elif plan.image is not None:
         try:
             replan(plan, trace=rec)
         except PlannerError as exc:

@@ -60,7 +60,7 @@ class GripperSpec:
         px = {k: v for k, v in sizes.items() if k not in GRIPPER_MM_FIELDS}
         try:
             return GripperSpec(_gripper_of(json.dumps(px, sort_keys=True)), mm)
-        except (PlannerError, TypeError, OverflowError) as exc:
+        except (PlannerError, TypeError) as exc:
             raise RequestError("bad_request", str(exc)) from exc
 
     @property

@@ -171,16 +171,22 @@ class RerunWriter:
         # The first MAX_LAYOUT_CAMERAS cameras seen, in order: the layout has views for each.
         self._cameras: list[str] = []
         self._left_out: str | None = None  # the first camera without views, once there is one
+        self._connect_url = connect_url
         self._rec = rr.RecordingStream(APPLICATION_ID)
-        if connect_url is not None:
+        if self.path is None:
             self._rec.connect_grpc(connect_url, default_blueprint=blueprint())
-        if self.path is not None:
+        else:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._open(self.path)
 
     def _open(self, path: Path) -> None:
-        """Start writing to ``path``, with the blueprint and the static data."""
-        self._rec.save(path, default_blueprint=blueprint(self._cameras))
+        """Start writing to ``path`` (and streaming to the viewer, if there is one: a second
+        call of ``save`` or ``connect_grpc`` would replace the first sink, and the viewer got
+        nothing), with the blueprint and the static data."""
+        sinks: list[rr.FileSink | rr.GrpcSink] = [rr.FileSink(path)]
+        if self._connect_url is not None:
+            sinks.append(rr.GrpcSink(self._connect_url))
+        self._rec.set_sinks(*sinks, default_blueprint=blueprint(self._cameras))
         self._rec.log("camera", _annotations(), static=True)
         self.files.append(path)
         self._bytes_in_file = 0
@@ -356,13 +362,16 @@ class RerunWriter:
         elif bundle.choices or bundle.result is not None:  # a plan without any grasp
             rec.log(f"{root}/grasp", rr.Clear(recursive=False))
         if bundle.result is not None:
+            # A plan refused after planning (part_not_found, ...) was answered with its error,
+            # not with the planner's status.
+            status = bundle.result.status if bundle.error is None else bundle.error[0]
             rec.log(
                 "log",
                 rr.TextLog(
                     f"plan query={bundle.context.sequence} frame={bundle.context.frame_id} "
-                    f"status={bundle.result.status} parts={len(bundle.result.parts)} "
+                    f"status={status} parts={len(bundle.result.parts)} "
                     f"total_ms={bundle.result.timing.total_ms:.2f}",
-                    level=rr.TextLogLevel.INFO,
+                    level=rr.TextLogLevel.INFO if bundle.error is None else rr.TextLogLevel.WARN,
                 ),
             )
 

@@ -94,6 +94,9 @@ def test_gripper_maximums_are_allowed_and_match_the_request_schema() -> None:
         ("accept_cost", np.bool_(True)),
         ("accept_cost", np.float32("nan")),
         ("top_k", np.int64(33)),
+        # Integers beyond float range were an OverflowError, not a PlannerError.
+        pytest.param("accept_cost", 10**400, id="accept_cost-10**400"),
+        pytest.param("min_contrast", 10**309, id="min_contrast-10**309"),
     ],
 )
 def test_config_rejects_bad_values(field: str, value: object) -> None:
@@ -166,3 +169,8 @@ def test_blank_image_has_no_part() -> None:
     assert result.status == "no_part"
     assert result.grasp is None
     assert result.parts == ()
+
+
+def test_a_gripper_size_beyond_float_range_is_a_planner_error() -> None:
+    with pytest.raises(InvalidConfigError, match=r"max_opening_px.*must be finite"):
+        Gripper(max_opening_px=10**400)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -40,3 +42,26 @@ def test_grasp_replay_summary() -> None:
 
 def test_grasp_calibrate() -> None:
     _quiet("service.calibrate_cli", str(CHESSBOARD), "--board", "7x7", "--square-mm", "20")
+
+
+def _close_stdout() -> None:
+    """In the child, before it runs: no standard output at all."""
+    os.close(1)
+
+
+def test_grasp_plan_started_with_stdout_closed(tmp_path: Path) -> None:
+    """``grasp-plan x.png >&-``: sys.stdout is None, and flushing it was an AttributeError
+    traceback (exit 1). The overlay it was asked for is still written."""
+    image = tmp_path / "part.png"
+    assert cv2.imwrite(str(image), np.asarray(demo_scene("u_shape").image))
+    overlay = tmp_path / "overlay.png"
+    proc = subprocess.run(
+        [sys.executable, "-m", "service.plan_cli", str(image), "--overlay", str(overlay)],
+        stderr=subprocess.PIPE,
+        timeout=120,
+        check=False,
+        preexec_fn=_close_stdout,
+    )
+    assert proc.returncode == EXIT_STDOUT_CLOSED
+    assert b"Traceback" not in proc.stderr
+    assert overlay.stat().st_size > 0

@@ -145,6 +145,24 @@ def test_a_16_bit_image_keeps_its_levels(tmp_path: Path) -> None:
     np.testing.assert_array_equal(back, scene)  # x257 >> 8 is the 8-bit image again
 
 
+def test_a_float_image_with_inf_or_nan_is_refused(tmp_path: Path) -> None:
+    """Min-max stretching over inf made every pixel 0: "no_part", exit 0."""
+    scene = np.asarray(demo_scene("square").image).astype(np.float32)
+    fine = tmp_path / "fine.tiff"
+    cv2.imwrite(str(fine), scene)
+    assert _run(str(fine)).returncode == 0
+    for value in (np.inf, np.nan):
+        bad = scene.copy()
+        bad[0, 0] = value
+        path = tmp_path / f"bad-{value}.tiff"
+        cv2.imwrite(str(path), bad)
+        proc = _run(str(path))
+        assert proc.returncode == 2
+        assert proc.stderr == (
+            f"grasp-plan: cannot plan on {path}: its floating-point pixels include inf or NaN\n"
+        )
+
+
 @pytest.mark.parametrize("kind", ["missing", "directory"])
 def test_a_file_that_cannot_be_read_is_one_line_naming_the_os_error(
     tmp_path: Path, kind: str

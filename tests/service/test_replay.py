@@ -125,6 +125,79 @@ def test_floats_equal_to_rounding_verify_unless_exact(
     assert "grasp.cost: recorded" in capsys.readouterr().out
 
 
+def _with_requests_edited(src: Path, dst: Path, edit: Any) -> None:
+    """A copy of an MCAP session whose /quadgrasp/request JSON objects went through ``edit``
+    (mcap's own reader and writer)."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with src.open("rb") as f, dst.open("wb") as g:
+        writer = Writer(g)
+        writer.start()
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        for schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            sid = 0
+            if schema is not None:
+                if schema.id not in schemas:
+                    schemas[schema.id] = writer.register_schema(
+                        schema.name, schema.encoding, schema.data
+                    )
+                sid = schemas[schema.id]
+            if channel.id not in channels:
+                channels[channel.id] = writer.register_channel(
+                    channel.topic, channel.message_encoding, sid
+                )
+            data = message.data
+            if channel.topic == "/quadgrasp/request":
+                req = json.loads(data)
+                edit(req)
+                data = json.dumps(req).encode()
+            writer.add_message(
+                channels[channel.id],
+                log_time=message.log_time,
+                data=data,
+                publish_time=message.publish_time,
+                sequence=message.sequence,
+            )
+        writer.finish()
+
+
+def test_settings_this_version_cannot_read_are_said_not_a_traceback(tmp_path: Path) -> None:
+    """A session recorded by a newer service (a planner setting this one does not know):
+    --rrd raised InvalidConfigError with a traceback; it now converts every plan, those it
+    cannot trace again with their frame and recorded reply and a line saying why, and
+    --verify counts them as differing."""
+    future = tmp_path / "future.mcap"
+    _with_requests_edited(
+        RECORDINGS / "shapes.mcap", future, lambda req: req["config"].update(future_knob=1)
+    )
+    out = tmp_path / "future.rrd"
+    proc = subprocess.run(
+        [sys.executable, "-m", "service.replay", str(future), "--rrd", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "Traceback" not in proc.stderr
+    # As the original session converts: every frame is there.
+    original = tmp_path / "original.rrd"
+    _to_rrd(RECORDINGS / "shapes.mcap", original)
+    assert rrd_rows(out)["/camera/top/image"] == rrd_rows(original)["/camera/top/image"] > 0
+    verified = subprocess.run(
+        [sys.executable, "-m", "service.replay", str(future), "--verify"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert verified.returncode == 1
+    assert "future_knob" in verified.stdout
+    assert "Traceback" not in verified.stderr
+
+
 def test_a_session_cut_short_is_read_to_its_last_chunk(tmp_path: Path) -> None:
     session = RECORDINGS / "tray.mcap"
     cut = tmp_path / "cut.mcap"

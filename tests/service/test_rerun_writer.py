@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import collections
+import socket
 import subprocess
 import sys
 import time
@@ -88,6 +89,35 @@ def test_errors_are_text_logs_and_images_are_optional(tmp_path: Path) -> None:
     rows = rrd_rows(path)
     assert rows["/log"] == 1
     assert "/camera/cam0/image" not in rows
+
+
+def _log_texts(path: Path) -> list[str]:
+    """Every text on the ``log`` entity of an .rrd file, from rerun's own reader."""
+    texts: list[str] = []
+    for chunk in rerun_chunk.RrdReader(path).stream():
+        if str(chunk.entity_path) != "/log":
+            continue
+        batch = chunk.to_record_batch()
+        for name, column in zip(batch.schema.names, batch.columns, strict=True):
+            if name.endswith(":text"):
+                texts += [str(v[0] if isinstance(v, list) else v) for v in column.to_pylist()]
+    return texts
+
+
+def test_a_plan_refused_after_planning_is_logged_with_its_error(tmp_path: Path) -> None:
+    """The plan line said status=ok for a request answered part_not_found."""
+    path = tmp_path / "refused.rrd"
+    bundle = _bundle("circle", 0)
+    bundle.error = ("part_not_found", "no part matches request.part 5")
+    writer = RerunWriter(path)
+    writer.write(bundle)
+    writer.write(_bundle("square", 1))
+    writer.close()
+    texts = _log_texts(path)
+    plans = [t for t in texts if t.startswith("plan query=")]
+    assert len(plans) == 2
+    assert "status=part_not_found" in plans[0]
+    assert "status=ok" in plans[1]
 
 
 def test_files_rotate_by_size(tmp_path: Path) -> None:
@@ -385,3 +415,40 @@ def test_the_stamp_timeline_is_exact_to_the_nanosecond(tmp_path: Path) -> None:
             batch = chunk.to_record_batch()
             got += batch.column(batch.schema.get_field_index("stamp")).cast("int64").to_pylist()
     assert sorted(got) == stamps
+
+
+@pytest.mark.parametrize("to_file", [True, False])
+def test_a_live_viewer_gets_every_plan_beside_the_file(tmp_path: Path, to_file: bool) -> None:
+    """With both ``rrd`` and ``rerun_connect``, saving to the file replaced the stream to the
+    viewer: the viewer got nothing. The viewer here is rerun's own server, saving what it
+    receives (``rerun --save``)."""
+    from tests.conftest import free_port
+
+    port = free_port()
+    got = tmp_path / "viewer.rrd"
+    rerun_cli = Path(sys.executable).with_name("rerun")
+    server = subprocess.Popen(
+        [str(rerun_cli), "--save", str(got), "--port", str(port)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:  # until it listens
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+                break
+            except OSError:
+                time.sleep(0.1)
+        path = tmp_path / "plans.rrd" if to_file else None
+        writer = RerunWriter(path, connect_url=f"rerun+http://127.0.0.1:{port}/proxy")
+        for i, shape in enumerate(("u_shape", "circle", "square")):
+            writer.write(_bundle(shape, i))
+        writer.close()
+        time.sleep(2.0)  # the server writes what it has received
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
+    assert rrd_rows(got)["/camera/cam0/image"] == 3
+    if path is not None:
+        assert rrd_rows(path)["/camera/cam0/image"] == 3

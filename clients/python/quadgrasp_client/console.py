@@ -41,6 +41,10 @@ def quiet_when_stdout_closes(main: Callable[P, int]) -> Callable[P, int]:
     def run(*args: P.args, **kwargs: P.kwargs) -> int:
         try:
             code = main(*args, **kwargs)
+            if sys.stdout is None:
+                # Started with standard output closed (``>&-``): Python's print() wrote
+                # nothing, and said nothing; as a reader gone from the start.
+                return EXIT_STDOUT_CLOSED
             sys.stdout.flush()
         except BrokenPipeError:
             if not stdout_closed():
