@@ -165,7 +165,20 @@ def execute_plan(
             max_pixels=config.max_frame_pixels,
         )
     except RequestError as exc:
-        return PlanOutcome(None, (exc.code, exc.message))
+        bundle = None
+        if record:  # recorded with the camera and frame it came from (not its pixels)
+            bundle = PlanBundle(
+                PlanContext.without_frame(
+                    stamp_ns=frame.info.stamp_ns,
+                    service_id=config.service_id,
+                    request_id=req.request_id,
+                    sequence=sequence,
+                    camera=req.camera,
+                    frame_id=frame.info.frame_id,
+                ),
+                error=(exc.code, exc.message),
+            )
+        return PlanOutcome(None, (exc.code, exc.message), bundle)
     recorder = None
     if record:
         recorder = PlanRecorder(

@@ -22,7 +22,7 @@ from typing import Any
 import cv2
 import zenoh
 from quadgrasp_client.errors import ProtocolError
-from quadgrasp_client.protocol import PROTOCOL_VERSION, FrameInfo, Keys, error_payload
+from quadgrasp_client.protocol import PROTOCOL_VERSION, FrameInfo, Keys, check_name, error_payload
 
 from service.config import ServiceConfig
 from service.errors import RequestError
@@ -49,12 +49,26 @@ a line) would rotate away the log that explains it; the health reply counts ever
 
 def _request_id_of(payload: bytes | None) -> str | None:
     """The request_id of a request, if it is readable at all (for error results)."""
+    return _readable(payload)[0]
+
+
+def _readable(payload: bytes | None) -> tuple[str | None, str, int]:
+    """What a refused request's record can say of it: its request_id (None), camera (``-``)
+    and frame_id (0), each where the payload gives a valid one."""
     try:
         obj = json.loads(payload or b"")
     except (ValueError, RecursionError):
-        return None
-    rid = obj.get("request_id") if isinstance(obj, dict) else None
-    return rid if isinstance(rid, str) and len(rid) <= 128 else None
+        return None, "-", 0
+    if not isinstance(obj, dict):
+        return None, "-", 0
+    rid, camera, frame_id = obj.get("request_id"), obj.get("camera"), obj.get("frame_id")
+    try:
+        camera = check_name("camera", camera)
+    except ProtocolError:
+        camera = "-"
+    if not (type(frame_id) is int and 0 <= frame_id < 2**63):
+        frame_id = 0
+    return (rid if isinstance(rid, str) and len(rid) <= 128 else None, camera, frame_id)
 
 
 @dataclass
@@ -348,13 +362,16 @@ class GraspService:
             except RequestError as exc:
                 self._reply_error(job, exc.code, exc.message)
                 if self.sinks is not None and not exc.recorded:
+                    rid, camera, frame_id = _readable(job.payload)
                     self.sinks.submit(
                         PlanBundle(
                             PlanContext.without_frame(
                                 stamp_ns=time.time_ns(),
                                 service_id=self.config.service_id,
-                                request_id=_request_id_of(job.payload),
+                                request_id=rid,
                                 sequence=sequence,
+                                camera=camera,
+                                frame_id=frame_id,
                             ),
                             error=(exc.code, exc.message),
                         )

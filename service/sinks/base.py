@@ -57,12 +57,19 @@ class PlanContext:
 
     @staticmethod
     def without_frame(
-        *, stamp_ns: int, service_id: str | None, request_id: str | None = None, sequence: int = 0
+        *,
+        stamp_ns: int,
+        service_id: str | None,
+        request_id: str | None = None,
+        sequence: int = 0,
+        camera: str = "-",
+        frame_id: int = 0,
     ) -> PlanContext:
-        """The context of a record with no frame: a refused request or a log line."""
+        """The context of a record with no frame: a refused request (with the camera and
+        frame it asked for, when it could be read) or a log line (camera ``-``)."""
         return PlanContext(
-            camera="-",
-            frame_id=0,
+            camera=camera,
+            frame_id=frame_id,
             stamp_ns=stamp_ns,
             image=None,
             gripper=Gripper(),

@@ -309,3 +309,47 @@ def test_a_run_of_writer_failures_is_logged_once(caplog: pytest.LogCaptureFixtur
         ("sink _FlakyWriter writes again", False),
     ]
     assert (writer.written, failing) == (2, {})
+
+
+def test_refused_requests_are_recorded_with_the_camera_and_frame_they_asked_for(
+    tmp_path: Path,
+) -> None:
+    """They were all recorded as camera '-', frame 0: a corrupt PNG from one camera among
+    many left no trace of which camera or frame it was."""
+    from quadgrasp_client import BadImage, CameraPublisher, FrameNotFound, GraspClient
+    from quadgrasp_client.frames import FrameInfo
+    from quadgrasp_client.protocol import Keys
+    from quadgrasp_client.session import open_session
+
+    from service.process import wait_for_frames
+    from service.replay import summary
+    from tests.conftest import start_service_in
+
+    mcap = tmp_path / "session.mcap"
+    svc = start_service_in(tmp_path, "--mcap", str(mcap))
+    try:
+        img = np.ascontiguousarray(demo_scene("square").image)
+        with (
+            CameraPublisher("cam0", connect=[svc.endpoint]) as cam,
+            GraspClient(connect=[svc.endpoint], timeout_s=20) as client,
+        ):
+            cam.publish(img, frame_id=5)
+            session = open_session(connect=[svc.endpoint])
+            info = FrameInfo("png", frame_id=11, stamp_ns=1_800_000_000 * 10**9)
+            session.put(
+                Keys("cell0").camera("cam7"),
+                b"\x89PNG\r\n\x1a\nnot really",
+                attachment=info.to_json(),
+            )
+            session.close()
+            assert wait_for_frames(client, 2)
+            with pytest.raises(FrameNotFound):
+                client.plan("cam0", frame_id=777)
+            with pytest.raises(BadImage):
+                client.plan("cam7", frame_id=11)
+    finally:
+        assert svc.stop() == 0, svc.log()
+    refused = [
+        (r["camera"], r["frame_id"], r["error"].split("]")[0]) for r in summary(mcap)["requests"]
+    ]
+    assert refused == [("cam0", 777, "[frame_not_found"), ("cam7", 11, "[bad_image")]
