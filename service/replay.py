@@ -166,11 +166,12 @@ def read_session(
     """
     channels: dict[int, Channel] = {}
     current: RecordedPlan | None = None
+    cut: list[int] = [] if stopped is None else stopped
     with path.open("rb") as f:
         if f.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
             raise RecordingError(path, "is not an MCAP file (it does not start with MCAP's magic)")
         f.seek(0)
-        for record in _records(path, f, stopped):
+        for record in _records(path, f, cut):
             if isinstance(record, Channel):
                 channels[record.id] = record
                 continue
@@ -188,8 +189,18 @@ def read_session(
                 yield _log_line(path, record)
             elif current is not None:
                 _add(path, current, topic, record.data)
-    if current is not None:
-        yield current
+    if current is None:
+        return
+    if cut and current.image is not None and current.reply is None and current.error is None:
+        # Planned (its frame is there) but cut off before its reply or error was written:
+        # its request, frame and overlays went into one chunk, the rest into the next.
+        _log.warning(
+            "%s: the last plan (request %s) was cut off before its reply: left out",
+            path,
+            current.request.get("request_id"),
+        )
+        return
+    yield current
 
 
 def _records(path: Path, f: IO[bytes], stopped: list[int] | None) -> Iterator[object]:

@@ -210,6 +210,25 @@ def test_a_session_cut_short_is_read_to_its_last_chunk(tmp_path: Path) -> None:
     assert verify(cut) == 0
 
 
+def test_a_plan_cut_off_before_its_reply_is_left_out_not_called_refused(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A plan's request, frame and overlays can fill one chunk and its reply the next: a file
+    cut between the two held that plan as if it had been refused (no reply, no error), and
+    --verify counted it "without a plan". It is left out, with a warning."""
+    data = (RECORDINGS / "tray.mcap").read_bytes()
+    cut = tmp_path / "cut.mcap"
+    left_out = 0
+    for size in range(100_000, len(data), 16_384):
+        cut.write_bytes(data[:size])
+        caplog.clear()
+        for plan in read_plans(cut):
+            # Every plan read is whole: refused before planning (no frame), or answered.
+            assert plan.image is None or plan.reply is not None or plan.error is not None
+        left_out += any("cut off before its reply" in r.getMessage() for r in caplog.records)
+    assert left_out > 0  # the case was met
+
+
 def _to_rrd(session: Path, out: Path) -> None:
     """``grasp-replay SESSION --rrd OUT``, which must succeed."""
     proc = subprocess.run(
