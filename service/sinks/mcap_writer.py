@@ -40,9 +40,10 @@ Times. A frame is logged (log_time and publish_time, and its ``timestamp`` field
 capture time ``context.stamp_ns``. Every other message of a bundle is logged at a wall-clock
 time (``time.time_ns()``) taken once when :meth:`McapWriter.write` starts, made strictly
 increasing: each message gets one nanosecond more than the previous one, and a clock step
-backwards never makes a later message older. The annotations' ``timestamp`` fields (the
-message's and every annotation's) are the frame's ``stamp_ns``, so Foxglove's Image panel
-matches them to their frame with "sync annotations" on.
+backwards never makes a later message older. A service log line's ``timestamp`` field is
+when the service logged it (the recorder writes it later, by its backlog). The annotations'
+``timestamp`` fields (the message's and every annotation's) are the frame's ``stamp_ns``, so
+Foxglove's Image panel matches them to their frame with "sync annotations" on.
 
 The JSON Schemas keep to what Foxglove's JSON Schema reader types (see ``JSON_SCHEMAS``): a
 schema it cannot read makes it drop the whole topic.
@@ -847,8 +848,12 @@ class McapWriter:
             level, name, message = bundle.log_line
             t = self._tick()
             log = Log(level=_LOG_LEVELS.get(level, Log.INFO), message=message, name=name)
+            # Logged (log_time) as it is written, in order with the plans around it; its
+            # timestamp field says when the service logged it (the recorder may write it up
+            # to its backlog later).
+            when = ctx.stamp_ns or t
             try:
-                self._put(f, TOPIC_SERVICE_LOG, Log, _stamped(log, t).SerializeToString(), t)
+                self._put(f, TOPIC_SERVICE_LOG, Log, _stamped(log, when).SerializeToString(), t)
             finally:
                 f.stream.flush()
             return

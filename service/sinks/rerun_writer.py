@@ -171,6 +171,7 @@ class RerunWriter:
         # The first MAX_LAYOUT_CAMERAS cameras seen, in order: the layout has views for each.
         self._cameras: list[str] = []
         self._left_out: str | None = None  # the first camera without views, once there is one
+        self._place = (0, 0)  # the last plan's frame and query, where log lines go
         self._connect_url = connect_url
         self._rec = rr.RecordingStream(APPLICATION_ID)
         if self.path is None:
@@ -212,11 +213,16 @@ class RerunWriter:
             self._open(nxt)
 
     def _at_plan_time(self, bundle: PlanBundle) -> None:
-        """Log what follows at the bundle's frame, query and capture time (and no level)."""
+        """Log what follows at the bundle's frame, query and capture time (and no level); a
+        service log line at the frame and query of the plan before it (it has none of its
+        own: they were all at frame 0, query 0) and at its own time."""
         rec, ctx = self._rec, bundle.context
         rec.reset_time()
-        rec.set_time("frame", sequence=ctx.frame_id)
-        rec.set_time("query", sequence=ctx.sequence)
+        if bundle.log_line is None:
+            self._place = (ctx.frame_id, ctx.sequence)
+        frame_id, sequence = self._place
+        rec.set_time("frame", sequence=frame_id)
+        rec.set_time("query", sequence=sequence)
         # As nanoseconds: float seconds round a stamp of today to ~0.2 us, and overflowed
         # converting back for a stamp near 2**63 (which the protocol allows).
         rec.set_time("stamp", timestamp=np.datetime64(ctx.stamp_ns, "ns"))

@@ -524,9 +524,9 @@ def _log_rows(path: Path) -> list[dict[str, Any]]:
 
 def test_rrd_conversion_keeps_the_service_log_lines(tmp_path: Path) -> None:
     """The service's own log lines (``/quadgrasp/service_log``) go into the .rrd as the live
-    recording logs them (a TextLog on ``log``: ``logger: message`` at its level, on frame 0
-    and query 0), at their recorded time and in their place among the plans; the conversion
-    dropped them."""
+    recording logs them (a TextLog on ``log``: ``logger: message`` at its level, at the frame
+    and query of the plan before it), at their recorded time and in their place among the
+    plans; the conversion dropped them."""
     from mcap.reader import make_reader
 
     from service.sinks.rerun_writer import RerunWriter
@@ -578,11 +578,10 @@ def test_rrd_conversion_keeps_the_service_log_lines(tmp_path: Path) -> None:
     want = [row for row in _log_rows(live) if row["level"] != "INFO"]
     assert [row["level"] for row in want] == ["WARNING", "CRITICAL", "ERROR"]
     assert [row["text"] for row in want] == [f"{name}: {msg}" for _, name, msg in lines]
-    # As the live recording has them (text, level, frame 0, query 0), at the time the MCAP
-    # file recorded each line (the live recording has the log record's own time).
-    assert [{k: v for k, v in row.items() if k != "stamp"} for row in got] == [
-        {k: v for k, v in row.items() if k != "stamp"} for row in want
-    ]
-    # (Rerun's writer takes the time as float seconds: exact to a fraction of a microsecond.)
-    stamps = [row["stamp"] for row in got]
-    assert all(abs(a - b) < 1000 for a, b in zip(stamps, recorded_ns, strict=True)), stamps
+    # As the live recording has them: text, level, the frame and query of the plan before
+    # each (they were all at frame 0, query 0), and the time the service logged it (the MCAP
+    # file's Log timestamp; its log_time is when the recorder wrote it).
+    assert got == want
+    assert [(row["frame"], row["query"]) for row in got] == [(0, 0), (0, 0), (1, 1)]
+    assert [row["stamp"] for row in got] == [10**18 + i for i in range(3)]
+    assert all(t > 10**18 + 10 for t in recorded_ns)
