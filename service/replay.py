@@ -29,6 +29,7 @@ OUT.rrd that cannot be written, a service that cannot be reached.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import itertools
 import json
 import logging
@@ -37,7 +38,7 @@ import os
 import sys
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import IO, Any
 
@@ -55,7 +56,7 @@ from quadgrasp_client.console import quiet_when_stdout_closes
 from quadgrasp_client.protocol import FrameInfo, PartSelector
 from quadgrasp_client.session import DEFAULT_ENDPOINT, Credentials, TlsClientSettings
 
-from planner_core import Gripper, PlannerConfig, PlannerError
+from planner_core import Gripper, PlannerConfig, PlannerError, Timing
 from planner_core.result import strip_timing
 from service.calibration import TableMapping
 from service.decode import decode_frame
@@ -554,7 +555,36 @@ def _traced(plan: RecordedPlan, index: int) -> PlanBundle:
     if plan.error is not None:
         rec.bundle.error = ("recorded", plan.error)
     rec.bundle.reply = plan.reply
+    if plan.reply is not None:
+        _recorded_timings(rec.bundle, plan.reply)
     return rec.bundle
+
+
+def _recorded_timings(bundle: PlanBundle, reply: dict[str, Any]) -> None:
+    """Put the service's own timings (the recorded reply's) on a bundle traced again here, in
+    place of this machine's: a conversion shows how long the plans took on the cell."""
+    timing = reply.get("timing_ms")
+    if bundle.result is not None and isinstance(timing, dict):
+        # A reply without them keeps this machine's.
+        with contextlib.suppress(KeyError, TypeError, ValueError):
+            bundle.result = replace(
+                bundle.result,
+                timing=Timing(
+                    float(timing["segment"]), float(timing["search"]), float(timing["total"])
+                ),
+            )
+    recorded: dict[tuple[int, int], float] = {}
+    for part in reply.get("parts") or []:
+        levels = part.get("levels") if isinstance(part, dict) else None
+        for level in levels or []:
+            try:
+                recorded[(int(part["index"]), int(level["level"]))] = float(level["time_ms"])
+            except (KeyError, TypeError, ValueError):
+                continue
+    bundle.levels[:] = [
+        replace(ev, time_ms=recorded.get((ev.part_index, ev.level), ev.time_ms))
+        for ev in bundle.levels
+    ]
 
 
 def to_rrd(path: Path, out: Path) -> int:

@@ -522,6 +522,42 @@ def _log_rows(path: Path) -> list[dict[str, Any]]:
     return [row for _, row in sorted(rows, key=lambda r: r[0])]  # row ids grow as logged
 
 
+def _scalars(path: Path, entity: str) -> list[float]:
+    """The values logged on a Scalars entity of an .rrd file, from rerun's own reader."""
+    rerun_chunk = pytest.importorskip("rerun.chunk")
+    values: list[float] = []
+    for chunk in rerun_chunk.RrdReader(path).stream():
+        if str(chunk.entity_path) != entity:
+            continue
+        batch = chunk.to_record_batch()
+        for name, col in zip(batch.schema.names, batch.columns, strict=True):
+            if name.endswith(":scalars"):
+                values += [float(v[0]) for v in col.to_pylist()]
+    return values
+
+
+def test_rrd_conversion_shows_the_recorded_timings(tmp_path: Path) -> None:
+    """The plans are traced again on this machine; their timings were this machine's (a
+    plan that took 100 ms on the cell showed 16)."""
+    img = np.ascontiguousarray(demo_scene("ellipse").image)
+    session = tmp_path / "timed.mcap"
+    writer = McapWriter(session)
+    rec = PlanRecorder(PlanContext("cam0", 0, 0, img, Gripper(), request_id="r0"))
+    reply = plan_grasp(img, trace=rec).to_dict()
+    reply["timing_ms"].update(segment=40.0, search=83.0, total=123.0)
+    for level in reply["parts"][0]["levels"]:
+        level["time_ms"] = 10.0 * level["level"]
+    rec.bundle.reply = reply
+    writer.write(rec.bundle)
+    writer.close()
+    out = tmp_path / "timed.rrd"
+    _to_rrd(session, out)
+    assert _scalars(out, "/timing/total") == [123.0]
+    levels = [lv["level"] for lv in reply["parts"][0]["levels"]]
+    for level in levels:
+        assert _scalars(out, f"/timing/level_{level}") == [10.0 * level]
+
+
 def test_rrd_conversion_keeps_the_service_log_lines(tmp_path: Path) -> None:
     """The service's own log lines (``/quadgrasp/service_log``) go into the .rrd as the live
     recording logs them (a TextLog on ``log``: ``logger: message`` at its level, at the frame
