@@ -6,7 +6,6 @@ server turns into an error reply. This is the only place planner errors become w
 
 from __future__ import annotations
 
-import functools
 import json
 import time
 from dataclasses import dataclass
@@ -23,6 +22,7 @@ from service.config import ServiceConfig
 from service.decode import decode_frame
 from service.errors import RequestError
 from service.frames import FrameStore, StoredFrame
+from service.overrides import from_overrides
 from service.parts import select_part
 from service.sinks.base import BundleSink, PlanBundle, PlanContext, PlanRecorder
 from service.table import GripperSpec, describe_in_table
@@ -46,22 +46,8 @@ def _planner_settings(
 
 
 def planner_config(overrides: dict[str, Any]) -> PlannerConfig:
-    """``PlannerConfig.from_dict(overrides)``, built once per distinct set of overrides: a cell
-    sends the same few again and again, and checking every field took ~50 us of each query.
-    (The instances are frozen; a set that fails is checked again each time.)"""
-    if not overrides:
-        return _DEFAULT_CONFIG
-    return _config_of(json.dumps(overrides, sort_keys=True))
-
-
-_DEFAULT_CONFIG = PlannerConfig()
-
-
-@functools.lru_cache(maxsize=256)
-def _config_of(overrides_json: str) -> PlannerConfig:
-    """The config of canonical JSON overrides (a JSON round trip keeps a request's values)."""
-    config: PlannerConfig = PlannerConfig.from_dict(json.loads(overrides_json))
-    return config
+    """The request's PlannerConfig (see :mod:`service.overrides`)."""
+    return from_overrides(PlannerConfig, overrides)
 
 
 @dataclass(frozen=True)

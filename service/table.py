@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import functools
-import json
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -14,6 +12,7 @@ from quadgrasp_client.protocol import GRIPPER_MM_FIELDS
 from planner_core import Gripper, PlannerError
 from service.calibration import TableMapping
 from service.errors import RequestError
+from service.overrides import from_overrides
 
 Point = tuple[float, float]
 
@@ -59,7 +58,7 @@ class GripperSpec:
                     mm[k] = math.nan  # refused below, naming the field
         px = {k: v for k, v in sizes.items() if k not in GRIPPER_MM_FIELDS}
         try:
-            return GripperSpec(_gripper_of(json.dumps(px, sort_keys=True)), mm)
+            return GripperSpec(from_overrides(Gripper, px), mm)
         except (PlannerError, TypeError) as exc:
             raise RequestError("bad_request", str(exc)) from exc
 
@@ -133,11 +132,3 @@ def describe_in_table(
         )
     if reply["grasp"] is not None:
         reply["grasp_in_table"] = mapping.grasp_in_table(reply["grasp"])
-
-
-@functools.lru_cache(maxsize=256)
-def _gripper_of(sizes_json: str) -> Gripper:
-    """``Gripper.from_dict`` of canonical JSON sizes, built once per distinct sizes (frozen;
-    sizes that fail are checked again each time): as PlannerConfig in service.handler."""
-    gripper: Gripper = Gripper.from_dict(json.loads(sizes_json))
-    return gripper
