@@ -47,11 +47,6 @@ BUSY_LOG_INTERVAL_S = 1.0
 a line) would rotate away the log that explains it; the health reply counts every one."""
 
 
-def _request_id_of(payload: bytes | None) -> str | None:
-    """The request_id of a request, if it is readable at all (for error results)."""
-    return _readable(payload)[0]
-
-
 def _readable(payload: bytes | None) -> tuple[str | None, str, int]:
     """What a refused request's record can say of it: its request_id (None), camera (``-``)
     and frame_id (0), each where the payload gives a valid one."""
@@ -435,7 +430,7 @@ class GraspService:
                 {
                     "v": PROTOCOL_VERSION,
                     "service_id": self.config.service_id,
-                    "request_id": _request_id_of(job.payload),
+                    "request_id": _readable(job.payload)[0],
                     "error": {"code": code, "message": message},
                 }
             )

@@ -231,6 +231,22 @@ def _check_config(path: Path) -> dict[str, Any]:
     return printed
 
 
+def test_the_config_module_s_example_passes_check_config(tmp_path: Path) -> None:
+    """service/config.py documents every key with a TOML example: it must be one the
+    service takes (its ``service_id = "svc-<hostname>-<pid>"`` line was refused)."""
+    import service.config
+
+    doc = service.config.__doc__ or ""
+    match = re.search(r"```toml\n(.*?)```", doc, re.S)
+    assert match is not None
+    example = tmp_path / "example.toml"
+    example.write_text(match.group(1))
+    printed = _check_config(example)
+    names = set(re.findall(r"^(\w+) = ", match.group(1), re.M))
+    # Every [service] setting is in the example.
+    assert set(printed) - {"zenoh", "cameras", "service_id"} <= names
+
+
 @pytest.mark.parametrize("name", SERVICE_TOMLS)
 def test_mounted_tomls_pass_check_config(name: str) -> None:
     """What each replica mounts at /etc/quadgrasp/service.toml passes --check-config."""

@@ -173,15 +173,7 @@ def test_settings_this_version_cannot_read_are_said_not_a_traceback(tmp_path: Pa
         RECORDINGS / "shapes.mcap", future, lambda req: req["config"].update(future_knob=1)
     )
     out = tmp_path / "future.rrd"
-    proc = subprocess.run(
-        [sys.executable, "-m", "service.replay", str(future), "--rrd", str(out)],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
-    )
-    assert proc.returncode == 0, proc.stderr
-    assert "Traceback" not in proc.stderr
+    assert "Traceback" not in _to_rrd(future, out).stderr
     # As the original session converts: every frame is there.
     original = tmp_path / "original.rrd"
     _to_rrd(RECORDINGS / "shapes.mcap", original)
@@ -229,8 +221,8 @@ def test_a_plan_cut_off_before_its_reply_is_left_out_not_called_refused(
     assert left_out > 0  # the case was met
 
 
-def _to_rrd(session: Path, out: Path) -> None:
-    """``grasp-replay SESSION --rrd OUT``, which must succeed."""
+def _to_rrd(session: Path, out: Path) -> subprocess.CompletedProcess[str]:
+    """``grasp-replay SESSION --rrd OUT``, which must succeed; its outcome."""
     proc = subprocess.run(
         [sys.executable, "-m", "service.replay", str(session), "--rrd", str(out)],
         capture_output=True,
@@ -239,6 +231,7 @@ def _to_rrd(session: Path, out: Path) -> None:
         check=False,
     )
     assert proc.returncode == 0, proc.stderr
+    return proc
 
 
 def test_conversion_to_rerun(tmp_path: Path) -> None:

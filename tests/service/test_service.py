@@ -463,32 +463,6 @@ def test_a_service_session_refused_by_its_router_says_the_router_answers() -> No
     assert f"{endpoint} accepted a TCP connection" in str(info.value)
 
 
-def test_the_config_module_s_example_passes_its_check(tmp_path: Path) -> None:
-    """service/config.py documents every key with a TOML example: it must be one the
-    service takes (its ``service_id = "svc-<hostname>-<pid>"`` line was refused)."""
-    import re
-
-    import service.config
-
-    doc = service.config.__doc__ or ""
-    match = re.search(r"```toml\n(.*?)```", doc, re.S)
-    assert match is not None
-    example = tmp_path / "example.toml"
-    example.write_text(match.group(1))
-    out = subprocess.run(
-        [sys.executable, "-m", "service", "--check-config", str(example)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
-    assert out.returncode == 0, out.stderr
-    cfg = json.loads(out.stdout)
-    names = set(re.findall(r"^(\w+) = ", match.group(1), re.M))
-    # Every [service] setting is in the example.
-    assert set(cfg) - {"zenoh", "cameras", "service_id"} <= names
-
-
 def test_check_config(tmp_path: Path) -> None:
     good = tmp_path / "good.toml"
     good.write_text(
