@@ -45,6 +45,7 @@ import time
 from dataclasses import dataclass, field, replace
 from multiprocessing.process import BaseProcess
 from multiprocessing.shared_memory import SharedMemory
+from pathlib import Path
 from typing import cast
 
 import cv2
@@ -52,6 +53,7 @@ import cv2
 from service.config import ServiceConfig
 from service.frames import StoredFrame
 from service.handler import PlanJob, PlanOutcome, execute_plan
+from service.sinks.disk import free_bytes
 
 _log = logging.getLogger("service.planning")
 
@@ -213,10 +215,9 @@ def _discard(shm: SharedMemory) -> None:
 def _shm_free_bytes() -> int | None:
     """Free space of ``/dev/shm`` (None where there is none), for error messages."""
     try:
-        st = os.statvfs(_SHM_DIR)
+        return free_bytes(Path(_SHM_DIR))
     except OSError:
         return None
-    return st.f_bavail * st.f_frsize
 
 
 def _reserve(shm: SharedMemory) -> None:
